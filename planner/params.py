@@ -1,0 +1,296 @@
+"""Parameters as data: airframe, channel and scenario, loaded from TOML and validated.
+
+Units: metres, seconds, newtons, watts, kilograms; decibels where a field name says so.
+Derived quantities (P0, Pi, v0, m, S_FP, U_tip) are properties computed from the airframe,
+never copied numbers (Zeng, Xu and Zhang 2019, eqs. (12), (13) and Table I).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+try:  # Python 3.11+
+    import tomllib
+except ModuleNotFoundError:  # pragma: no cover - Python 3.10
+    import tomli as tomllib
+
+import numpy as np
+
+from planner.errors import ScenarioError
+
+#: The scenario used when none is given: the paper's (Section V).
+PAPER_SCENARIO = Path(__file__).resolve().parent.parent / "missions" / "paper.toml"
+
+
+@dataclass(frozen=True)
+class Airframe:
+    """Rotary-wing airframe, defaults from Zeng 2019 Table I (W = 20 N there)."""
+
+    weight_n: float = 20.0  # W, aircraft weight
+    air_density_kgpm3: float = 1.225  # rho
+    rotor_radius_m: float = 0.4  # R
+    disc_area_m2: float = 0.503  # A
+    blade_angular_velocity_radps: float = 300.0  # Omega
+    rotor_solidity: float = 0.05  # s
+    fuselage_drag_ratio: float = 0.6  # d0
+    profile_drag_coefficient: float = 0.012  # delta
+    induced_power_correction: float = 0.1  # k
+    gravity_mps2: float = 9.80665  # g, to turn W into the mass m
+
+    @property
+    def tip_speed_mps(self) -> float:
+        """U_tip = Omega R, m/s."""
+        return self.blade_angular_velocity_radps * self.rotor_radius_m
+
+    @property
+    def blade_power_w(self) -> float:
+        """P0 = (delta/8) rho s A Omega^3 R^3, blade profile power in hover, W."""
+        return (self.profile_drag_coefficient / 8.0 * self.air_density_kgpm3 * self.rotor_solidity
+                * self.disc_area_m2 * self.blade_angular_velocity_radps ** 3 * self.rotor_radius_m ** 3)
+
+    @property
+    def induced_power_w(self) -> float:
+        """Pi = (1 + k) W^1.5 / sqrt(2 rho A), induced power in hover, W."""
+        return ((1.0 + self.induced_power_correction) * self.weight_n ** 1.5
+                / math.sqrt(2.0 * self.air_density_kgpm3 * self.disc_area_m2))
+
+    @property
+    def hover_induced_velocity_mps(self) -> float:
+        """v0 = sqrt(W / (2 rho A)), mean rotor induced velocity in hover, m/s."""
+        return math.sqrt(self.weight_n / (2.0 * self.air_density_kgpm3 * self.disc_area_m2))
+
+    @property
+    def mass_kg(self) -> float:
+        """m = W / g, kg."""
+        return self.weight_n / self.gravity_mps2
+
+    @property
+    def flat_plate_area_m2(self) -> float:
+        """S_FP = d0 s A, fuselage equivalent flat-plate area, m^2."""
+        return self.fuselage_drag_ratio * self.rotor_solidity * self.disc_area_m2
+
+    @property
+    def parasite_coefficient(self) -> float:
+        """The factor of |v|^3 in the parasite power, 0.5 d0 rho s A, W s^3/m^3."""
+        return 0.5 * self.fuselage_drag_ratio * self.air_density_kgpm3 * self.rotor_solidity * self.disc_area_m2
+
+    @property
+    def hover_power_w(self) -> float:
+        """P0 + Pi, W."""
+        return self.blade_power_w + self.induced_power_w
+
+
+def db_to_linear(db: float) -> float:
+    return 10.0 ** (db / 10.0)
+
+
+@dataclass(frozen=True)
+class Channel:
+    """Free-space line-of-sight link from the UAV to the ground users."""
+
+    tx_power_dbm: float = 20.0
+    ref_gain_db: float = -60.0  # rho0, power gain at 1 m
+    noise_power_dbm: float = -90.0  # sigma^2
+    bandwidth_hz: float = 1.0e6  # B
+
+    @property
+    def reference_snr(self) -> float:
+        """gamma0 = P_tx rho0 / sigma^2 (linear), the SNR at 1 m; times m^2."""
+        return db_to_linear(self.tx_power_dbm + self.ref_gain_db - self.noise_power_dbm)
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """What the UAV must do: serve `users_m` from altitude H within T, starting and ending at `start_m`."""
+
+    altitude_m: float
+    duration_s: float
+    slot_s: float
+    max_speed_mps: float
+    users_m: tuple[tuple[float, float], ...]
+    start_m: tuple[float, float] = (0.0, 0.0)
+    max_accel_mps2: float | None = None  # horizontal acceleration limit; None: unlimited
+    epsilon: float = 1.0e-4  # relative EE change that ends the alternating loop
+    airframe: Airframe = field(default_factory=Airframe)
+    channel: Channel = field(default_factory=Channel)
+
+    @property
+    def n_slots(self) -> int:
+        return int(round(self.duration_s / self.slot_s))
+
+    @property
+    def users(self) -> np.ndarray:
+        """Ground users' horizontal positions, shape (K, 2), m."""
+        return np.asarray(self.users_m, dtype=float)
+
+    @property
+    def start(self) -> np.ndarray:
+        return np.asarray(self.start_m, dtype=float)
+
+    def with_duration(self, duration_s: float) -> "Scenario":
+        """The same scenario flown over another T (validated again)."""
+        return validate(dataclasses.replace(self, duration_s=float(duration_s)))
+
+    def to_dict(self) -> dict[str, Any]:
+        """The resolved scenario as the nested tables of the TOML file (None fields dropped)."""
+        sc = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)
+              if f.name not in ("airframe", "channel")}
+        sc["users_m"] = [list(u) for u in self.users_m]
+        sc["start_m"] = list(self.start_m)
+        if sc["max_accel_mps2"] is None:
+            del sc["max_accel_mps2"]
+        return {"airframe": dataclasses.asdict(self.airframe),
+                "channel": dataclasses.asdict(self.channel), "scenario": sc}
+
+
+def shortest_tour_m(start: np.ndarray, users: np.ndarray) -> tuple[float, list[int]]:
+    """Length (m) and user order of the shortest closed tour start -> users -> start.
+
+    Exhaustive for up to 8 users, nearest neighbour with 2-opt beyond that.
+    """
+    import itertools
+
+    k = len(users)
+    pts = np.vstack([start, users])
+    d = np.linalg.norm(pts[:, None, :] - pts[None, :, :], axis=-1)
+
+    def length(order):
+        idx = [0] + [i + 1 for i in order] + [0]
+        return float(sum(d[a, b] for a, b in zip(idx, idx[1:])))
+
+    if k <= 8:
+        best = min(itertools.permutations(range(k)), key=length)
+        return length(best), list(best)
+    order, left = [], set(range(k))
+    here = 0
+    while left:
+        nxt = min(left, key=lambda i: d[here, i + 1])
+        order.append(nxt)
+        left.remove(nxt)
+        here = nxt + 1
+    improved = True
+    while improved:
+        improved = False
+        for i in range(k - 1):
+            for j in range(i + 1, k):
+                cand = order[:i] + order[i:j + 1][::-1] + order[j + 1:]
+                if length(cand) < length(order) - 1e-9:
+                    order, improved = cand, True
+    return length(order), order
+
+
+def _finite_positive(section: str, name: str, value: Any, allow_zero: bool = False) -> float:
+    try:
+        x = float(value)
+    except (TypeError, ValueError):
+        raise ScenarioError(f"{section}.{name}: expected a number, got {value!r}") from None
+    if isinstance(value, bool) or not math.isfinite(x) or x < 0 or (x == 0 and not allow_zero):
+        raise ScenarioError(f"{section}.{name}: must be a finite {'non-negative' if allow_zero else 'positive'} "
+                            f"number, got {value!r}")
+    return x
+
+
+def _finite(section: str, name: str, value: Any) -> float:
+    try:
+        x = float(value)
+    except (TypeError, ValueError):
+        raise ScenarioError(f"{section}.{name}: expected a number, got {value!r}") from None
+    if isinstance(value, bool) or not math.isfinite(x):
+        raise ScenarioError(f"{section}.{name}: must be a finite number, got {value!r}")
+    return x
+
+
+def _point(section: str, name: str, value: Any) -> tuple[float, float]:
+    if not isinstance(value, (list, tuple)) or len(value) != 2:
+        raise ScenarioError(f"{section}.{name}: expected [x, y] in metres, got {value!r}")
+    return (_finite(section, name, value[0]), _finite(section, name, value[1]))
+
+
+def _build(cls, section: str, table: dict[str, Any], checks) -> Any:
+    names = {f.name for f in dataclasses.fields(cls)} - {"airframe", "channel"}
+    unknown = sorted(set(table) - names)
+    if unknown:
+        raise ScenarioError(f"{section}.{unknown[0]}: unknown key (known: {', '.join(sorted(names))})")
+    values = {}
+    for key, value in table.items():
+        values[key] = checks(key, value)
+    return values
+
+
+def airframe_from_dict(table: dict[str, Any]) -> Airframe:
+    values = _build(Airframe, "airframe", table, lambda k, v: _finite_positive("airframe", k, v))
+    return Airframe(**values)
+
+
+def channel_from_dict(table: dict[str, Any]) -> Channel:
+    def check(k, v):
+        return _finite_positive("channel", k, v) if k == "bandwidth_hz" else _finite("channel", k, v)
+    return Channel(**_build(Channel, "channel", table, check))
+
+
+def scenario_from_dict(data: dict[str, Any]) -> Scenario:
+    """Build and validate a Scenario from the nested tables of a scenario file."""
+    unknown = sorted(set(data) - {"airframe", "channel", "scenario"})
+    if unknown:
+        raise ScenarioError(f"{unknown[0]}: unknown table (known: airframe, channel, scenario)")
+    for name in ("airframe", "channel", "scenario"):
+        if name in data and not isinstance(data[name], dict):
+            raise ScenarioError(f"{name}: expected a table, got {data[name]!r}")
+    if "scenario" not in data:
+        raise ScenarioError("scenario: missing table")
+    table = dict(data["scenario"])
+    required = ("altitude_m", "duration_s", "slot_s", "max_speed_mps", "users_m")
+    for key in required:
+        if key not in table:
+            raise ScenarioError(f"scenario.{key}: missing")
+
+    def check(k, v):
+        if k == "users_m":
+            if not isinstance(v, (list, tuple)):
+                raise ScenarioError(f"scenario.users_m: expected a list of [x, y], got {v!r}")
+            return tuple(_point("scenario", f"users_m[{i}]", u) for i, u in enumerate(v))
+        if k == "start_m":
+            return _point("scenario", k, v)
+        return _finite_positive("scenario", k, v)
+
+    values = _build(Scenario, "scenario", table, check)
+    scenario = Scenario(airframe=airframe_from_dict(data.get("airframe", {})),
+                        channel=channel_from_dict(data.get("channel", {})), **values)
+    return validate(scenario)
+
+
+def validate(s: Scenario) -> Scenario:
+    """Check the relations between fields; raise ScenarioError naming the field and value."""
+    if len(s.users_m) < 2:
+        raise ScenarioError(f"scenario.users_m: needs at least 2 users, got {len(s.users_m)}")
+    ratio = s.duration_s / s.slot_s
+    if abs(ratio - round(ratio)) > 1e-9 * max(1.0, ratio) or round(ratio) < 3:
+        raise ScenarioError(f"scenario.slot_s: {s.slot_s!r} must divide duration_s {s.duration_s!r} "
+                            f"into at least 3 whole slots")
+    if s.epsilon >= 1:
+        raise ScenarioError(f"scenario.epsilon: must be below 1, got {s.epsilon!r}")
+    tour, _ = shortest_tour_m(s.start, s.users)
+    reach = s.max_speed_mps * s.duration_s
+    if reach < tour:
+        raise ScenarioError(f"scenario.duration_s: {s.duration_s!r} s at max_speed_mps {s.max_speed_mps!r} "
+                            f"covers {reach:.0f} m, shorter than the {tour:.0f} m tour to every user and back")
+    return s
+
+
+def load_scenario(path: str | Path | None = None) -> Scenario:
+    """Load a scenario TOML file (the paper's when `path` is None)."""
+    path = Path(path) if path is not None else PAPER_SCENARIO
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ScenarioError(f"scenario file {path}: not found") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"scenario file {path}: not valid TOML ({exc})") from None
+    try:
+        return scenario_from_dict(data)
+    except ScenarioError as exc:
+        raise ScenarioError(f"{path.name}: {exc}") from None

@@ -265,6 +265,10 @@ def scenario_from_dict(data: dict[str, Any]) -> Scenario:
 
 def validate(s: Scenario) -> Scenario:
     """Check the relations between fields; raise ScenarioError naming the field and value."""
+    for name in ("altitude_m", "duration_s", "slot_s", "max_speed_mps", "epsilon"):
+        _finite_positive("scenario", name, getattr(s, name))
+    if s.max_accel_mps2 is not None:
+        _finite_positive("scenario", "max_accel_mps2", s.max_accel_mps2)
     if len(s.users_m) < 2:
         raise ScenarioError(f"scenario.users_m: needs at least 2 users, got {len(s.users_m)}")
     ratio = s.duration_s / s.slot_s

@@ -48,6 +48,7 @@ class Plan:
     solve_seconds: float = 0.0
     converged: bool = True
     history: list[dict[str, float]] = field(default_factory=list)
+    stats: dict[str, float] = field(default_factory=dict)  # solver counters, not saved
 
     @property
     def dt_s(self) -> float:

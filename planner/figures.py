@@ -1,0 +1,85 @@
+"""The paper's three figures (Fig. 2-4): trajectories, instantaneous power, EE against T."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from planner.params import Scenario
+
+_STYLE = {"gpecm": ("GPECM", "tab:blue"), "zeng": ("Zeng PECM (under GPECM)", "tab:red"),
+          "pecm-ht": ("PECM-HT", "tab:green")}
+
+
+def _save(fig, path: Path) -> Path:
+    tmp = path.with_name(f".{path.name}.tmp.png")
+    fig.savefig(tmp, dpi=120, bbox_inches="tight")
+    tmp.replace(path)
+    return path
+
+
+def make_figures(scenario: Scenario, out: Path, durations: list[float],
+                 progress: Callable[[str], None] = lambda m: None) -> list[Path]:
+    """Solve the three schemes at the scenario's T and at each of `durations`; write three PNGs."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from planner.optimiser import solve
+
+    out.mkdir(parents=True, exist_ok=True)
+    progress(f"solving the three schemes at T = {scenario.duration_s:g} s")
+    plans = {s: solve(scenario, s) for s in _STYLE}
+    paths = []
+
+    fig, ax = plt.subplots(figsize=(6, 6))
+    for s, plan in plans.items():
+        label, colour = _STYLE[s]
+        q = plan.positions_m
+        ax.plot(q[:, 0], q[:, 1], ".-", ms=3, lw=1, color=colour, label=f"{label}: {plan.ee_bits_per_joule:.0f} bit/J")
+    u = scenario.users
+    ax.plot(u[:, 0], u[:, 1], "k^", ms=9, label="ground users")
+    ax.plot(*scenario.start, "ks", ms=7, label="start / end")
+    ax.set_xlabel("x (m, east)")
+    ax.set_ylabel("y (m, north)")
+    ax.set_aspect("equal")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    ax.set_title(f"Trajectories, T = {scenario.duration_s:g} s")
+    paths.append(_save(fig, out / "fig2_trajectories.png"))
+    plt.close(fig)
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for s, plan in plans.items():
+        label, colour = _STYLE[s]
+        t = np.arange(len(plan.schedule)) * scenario.slot_s
+        ax.plot(t, plan.power.total_w, color=colour, lw=1, label=label)
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("propulsion power, exact GPECM (W)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    ax.set_title("Instantaneous propulsion power")
+    paths.append(_save(fig, out / "fig3_power.png"))
+    plt.close(fig)
+
+    ee = {s: [] for s in _STYLE}
+    for t in durations:
+        progress(f"solving the three schemes at T = {t:g} s")
+        sc = scenario.with_duration(t)
+        for s in _STYLE:
+            ee[s].append(solve(sc, s).ee_bits_per_joule)
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for s, values in ee.items():
+        label, colour = _STYLE[s]
+        ax.plot(durations, values, "o-", color=colour, label=label)
+    ax.set_xlabel("T (s)")
+    ax.set_ylabel("energy efficiency (bit/J)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    ax.set_title("EE against mission duration")
+    paths.append(_save(fig, out / "fig4_ee_vs_T.png"))
+    plt.close(fig)
+    return paths

@@ -1,0 +1,24 @@
+"""Trajectory smoothness, the paper's qualitative claim made countable."""
+
+from __future__ import annotations
+
+import numpy as np
+
+#: Below this speed a slot counts as hovering and its direction is not a turn (m/s).
+TURN_MIN_SPEED_MPS = 0.5
+
+
+def smoothness(positions_m: np.ndarray, dt: float) -> dict[str, float]:
+    """Mean |a| (m/s^2) over the slots and the number of turns sharper than 90 degrees.
+
+    A turn is counted between consecutive slots both faster than TURN_MIN_SPEED_MPS whose
+    velocity directions differ by more than 90 degrees (v[n] . v[n+1] < 0).
+    """
+    from planner.power import slot_kinematics
+
+    v, a = slot_kinematics(positions_m, dt)
+    speed = np.linalg.norm(v, axis=1)
+    moving = (speed[:-1] > TURN_MIN_SPEED_MPS) & (speed[1:] > TURN_MIN_SPEED_MPS)
+    sharp = np.sum(v[:-1] * v[1:], axis=1) < 0
+    return {"mean_accel_mps2": float(np.mean(np.linalg.norm(a, axis=1))),
+            "sharp_turns": int(np.sum(moving & sharp))}

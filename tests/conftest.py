@@ -1,0 +1,23 @@
+import dataclasses
+
+import pytest
+
+from planner.params import Airframe, Channel, Scenario, load_scenario, validate
+
+
+@pytest.fixture(scope="session")
+def paper():
+    return load_scenario()
+
+
+@pytest.fixture(scope="session")
+def small():
+    """A quick scenario: three users close by, 40 slots, the paper's airframe and link."""
+    base = load_scenario()
+    return validate(dataclasses.replace(base, duration_s=40.0, max_speed_mps=30.0,
+                                        users_m=((150.0, 0.0), (150.0, 150.0), (0.0, 150.0))))
+
+
+@pytest.fixture(scope="session")
+def small_accel(small):
+    return validate(dataclasses.replace(small, duration_s=50.0, max_accel_mps2=4.0))

@@ -1,0 +1,35 @@
+import json
+import subprocess
+import sys
+
+import pytest
+
+from planner.cli import main
+
+
+def test_solve_json_on_a_scenario_file(tmp_path, capsys):
+    scen = tmp_path / "s.toml"
+    scen.write_text("""
+[airframe]
+weight_n = 50.0
+[scenario]
+altitude_m = 100.0
+duration_s = 40.0
+slot_s = 1.0
+max_speed_mps = 30.0
+users_m = [[150.0, 0.0], [150.0, 150.0], [0.0, 150.0]]
+""")
+    out = tmp_path / "plan.json"
+    assert main(["solve", "--scenario", str(scen), "--json", "--quiet", "--out", str(out)]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    for key in ("ee_bits_per_joule", "min_user_bits", "energy_j", "ao_iterations", "solve_seconds"):
+        assert key in summary
+    plan = json.loads(out.read_text())
+    assert plan["summary"]["ee_bits_per_joule"] == summary["ee_bits_per_joule"]
+
+
+def test_bad_input_is_one_line_and_exit_2(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "planner.cli", "solve", "--T", "-5"], capture_output=True, text=True)
+    assert r.returncode == 2
+    assert r.stderr.strip().count("\n") == 0 and "duration_s" in r.stderr and "-5" in r.stderr
+    assert not list(tmp_path.iterdir())

@@ -1,0 +1,133 @@
+import json
+
+import numpy as np
+import pytest
+
+from planner.baselines import feasible_start, hover_tour
+from planner.channel import spectral_efficiency
+from planner.optimiser import SolveOptions, optimise, pecm_ht
+from planner.plan import load_plan, save_plan
+from planner.power import propulsion_power
+from planner.reference import CvxpyTrajectoryProblem, schedule_lp_cvxpy
+from planner.scheduling import round_schedule, schedule_lp
+from planner.trajectory import TrajectoryProblem, rates_at
+
+
+@pytest.fixture(scope="module")
+def small_plan(small):
+    return optimise(small, "gpecm")
+
+
+def test_scheduling_lp_matches_cvxpy(small):
+    r = rates_at(small, hover_tour(small))
+    a1, r1 = schedule_lp(r)
+    a2, r2 = schedule_lp_cvxpy(r)
+    assert r1 == pytest.approx(r2, rel=1e-6)
+    assert np.all(a1.sum(axis=1) <= 1 + 1e-7)
+    assert np.min(np.sum(a1 * r, axis=0)) == pytest.approx(r1, rel=1e-6)
+
+
+def test_rounding_serves_each_slot_its_largest_share():
+    alpha = np.array([[0.2, 0.8], [0.6, 0.4], [0.0, 0.0]])
+    assert round_schedule(alpha).tolist() == [1, 0, -1]
+
+
+@pytest.mark.parametrize("model", ["gpecm", "zeng"])
+@pytest.mark.parametrize("accel", [False, True])
+def test_native_conic_step_solves_the_cvxpy_reference_problem(small, small_accel, model, accel):
+    sc = small_accel if accel else small
+    q = feasible_start(sc)
+    alpha, rate = schedule_lp(rates_at(sc, q))
+    native, ref = TrajectoryProblem(sc, model), CvxpyTrajectoryProblem(sc, model)
+    lam = 1.0 / (native.surrogate_power_w(q).sum() / native.ph)
+    a, b = native.step(q, alpha, lam, rate), ref.step(q, alpha, lam, rate)
+    assert a.objective == pytest.approx(b.objective, abs=1e-5)
+    assert a.objective > 0  # the start point is feasible with value 0: the step improves on it
+    assert np.max(np.abs(a.positions_m - b.positions_m)) < 0.05  # m
+
+
+def test_sca_constraints_are_tight_at_the_linearisation_point(small):
+    q = feasible_start(small)
+    p = TrajectoryProblem(small, "gpecm")
+    lp = p.linearisation(q)
+    bb = 0.5 * p.r * np.sum(lp.u ** 2, axis=1)
+    assert np.allclose(lp.M * (lp.M + 2 * bb), lp.L ** 2)
+    # The induced part of the surrogate at its own point is the kappa-bound induced power.
+    from planner.power import slot_kinematics
+    v, acc = slot_kinematics(q, small.slot_s)
+    ind = propulsion_power(small.airframe, v, acc, "gpecm_bound").induced_w
+    assert np.allclose(small.airframe.induced_power_w * lp.S, ind)
+
+
+def test_ee_never_decreases_across_sca_iterations(small_plan):
+    ee = [h["ee_surrogate_bits_per_joule"] for h in small_plan.history if h["phase"] == "ao"]
+    assert len(ee) >= 3
+    assert all(b >= a * (1 - 1e-6) for a, b in zip(ee, ee[1:]))
+    polish = [h["ee_surrogate_bits_per_joule"] for h in small_plan.history if h["phase"] == "polish"]
+    assert all(b >= a * (1 - 1e-6) for a, b in zip(polish, polish[1:]))
+
+
+def check_feasible(plan):
+    sc = plan.scenario
+    q = plan.positions_m
+    steps = np.linalg.norm(np.diff(q, axis=0), axis=1)
+    assert np.all(steps <= sc.max_speed_mps * sc.slot_s * (1 + 1e-6))
+    assert np.array_equal(q[0], sc.start) and np.array_equal(q[-1], sc.start)
+    if sc.max_accel_mps2 is not None:
+        assert np.all(np.linalg.norm(plan.accelerations_mps2, axis=1) <= sc.max_accel_mps2 * (1 + 1e-5))
+
+
+def test_trajectory_meets_speed_and_return_constraints(small_plan):
+    check_feasible(small_plan)
+    assert small_plan.converged
+
+
+def test_acceleration_limit_is_met(small_accel):
+    plan = optimise(small_accel, "gpecm")
+    check_feasible(plan)
+    unlimited = optimise(small_accel.__class__(**{**small_accel.__dict__, "max_accel_mps2": None}), "gpecm")
+    assert plan.ee_bits_per_joule <= unlimited.ee_bits_per_joule * (1 + 1e-3)
+
+
+def test_optimised_beats_the_heuristic_and_its_start(small, small_plan):
+    assert small_plan.ee_bits_per_joule > pecm_ht(small).ee_bits_per_joule
+
+
+def test_reported_ee_equals_recomputation_from_plan_file(small_plan, tmp_path):
+    path = tmp_path / "plan.json"
+    save_plan(small_plan, path)
+    data = json.loads(path.read_text())
+    sc = small_plan.scenario
+    q, sched = np.array(data["positions_m"]), np.array(data["schedule"])
+    assert q.shape == (sc.n_slots + 1, 2) and len(sched) == sc.n_slots
+    # Independent recomputation: finite differences, exact GPECM, free-space rates.
+    v = np.diff(q, axis=0) / data["dt_s"]
+    acc = np.diff(np.vstack([v, [[0.0, 0.0]]]), axis=0) / data["dt_s"]
+    energy = propulsion_power(sc.airframe, v, acc, "gpecm").total_w.sum() * data["dt_s"]
+    se = spectral_efficiency(sc, q[:-1])
+    bits = [sc.channel.bandwidth_hz * data["dt_s"] * se[sched == k, k].sum() for k in range(len(sc.users_m))]
+    assert data["summary"]["energy_j"] == pytest.approx(energy, rel=1e-9)
+    assert data["summary"]["ee_bits_per_joule"] == pytest.approx(min(bits) / energy, rel=1e-9)
+    again = load_plan(path)
+    assert again.ee_bits_per_joule == pytest.approx(small_plan.ee_bits_per_joule, rel=1e-12)
+
+
+def test_single_dinkelbach_update_matches_inner_loop(small, small_plan):
+    inner = optimise(small, "gpecm", SolveOptions(dinkelbach_inner=True))
+    assert small_plan.ee_bits_per_joule >= inner.ee_bits_per_joule * (1 - 2e-3)
+    assert small_plan.stats["solves"] < inner.stats["solves"]
+
+
+def test_zeng_and_heuristic_run_through_the_same_evaluation(small):
+    z, h = optimise(small, "zeng"), pecm_ht(small)
+    for plan in (z, h):
+        check_feasible(plan)
+        assert plan.summary()["ee_bits_per_joule"] == pytest.approx(plan.ee_bits_per_joule)
+
+
+def test_paper_scenario_reaches_the_reference_ee(paper):
+    """The full paper solve (T = 150 s): at least 2,090 bit/J under the exact GPECM."""
+    plan = optimise(paper, "gpecm")
+    check_feasible(plan)
+    assert plan.converged
+    assert plan.ee_bits_per_joule >= 2090.0

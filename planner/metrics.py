@@ -9,7 +9,7 @@ TURN_MIN_SPEED_MPS = 0.5
 
 
 def smoothness(positions_m: np.ndarray, dt: float) -> dict[str, float]:
-    """Mean |a| (m/s^2) over the slots and the number of turns sharper than 90 degrees.
+    """Mean and peak |a| (m/s^2) over the slots and the number of turns sharper than 90 degrees.
 
     A turn is counted between consecutive slots both faster than TURN_MIN_SPEED_MPS whose
     velocity directions differ by more than 90 degrees (v[n] . v[n+1] < 0).
@@ -20,5 +20,6 @@ def smoothness(positions_m: np.ndarray, dt: float) -> dict[str, float]:
     speed = np.linalg.norm(v, axis=1)
     moving = (speed[:-1] > TURN_MIN_SPEED_MPS) & (speed[1:] > TURN_MIN_SPEED_MPS)
     sharp = np.sum(v[:-1] * v[1:], axis=1) < 0
-    return {"mean_accel_mps2": float(np.mean(np.linalg.norm(a, axis=1))),
+    acc = np.linalg.norm(a, axis=1)
+    return {"mean_accel_mps2": float(np.mean(acc)), "max_accel_mps2": float(np.max(acc)),
             "sharp_turns": int(np.sum(moving & sharp))}

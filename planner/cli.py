@@ -1,4 +1,4 @@
-"""`planner`: solve, compare, figures, export, upload. A thin shell over the library.
+"""`planner`: solve, compare, figures, export. A thin shell over the library.
 
 Errors the product raises on purpose print as one line ``ErrorType: message`` and exit 2.
 """
@@ -124,12 +124,6 @@ def cmd_export(args) -> int:
     return run_export(args, plan)
 
 
-def cmd_upload(args) -> int:
-    from mavlink_bridge.upload import run_upload
-
-    return run_upload(args)
-
-
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="planner", description="Energy-efficient UAV trajectory and schedule (GPECM).")
     sub = p.add_subparsers(dest="command", required=True)
@@ -170,14 +164,6 @@ def build_parser() -> argparse.ArgumentParser:
         add_export_arguments(e)
     e.set_defaults(func=cmd_export)
 
-    u = sub.add_parser("upload", help="upload a mission to a vehicle over MAVLink")
-    try:
-        from mavlink_bridge.upload import add_upload_arguments
-    except ImportError:
-        add_upload_arguments = None
-    if add_upload_arguments is not None:
-        add_upload_arguments(u)
-    u.set_defaults(func=cmd_upload)
     return p
 
 

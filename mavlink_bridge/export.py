@@ -1,0 +1,134 @@
+"""Export a plan as a mission file plus the autopilot parameters it needs; the `planner export` shell.
+
+export_mission is the library call; add_export_arguments and run_export are the thin command
+line layer that `planner export` uses once it holds a plan (solved or loaded):
+
+    planner export [--scenario FILE | --plan plan.json] --mission PATH [--format waypoints|plan]
+                   [--home=LAT,LON,ALT] [--tolerance-m X] [--vehicle PROFILE] [--end rtl|land] [--json]
+
+(``--home=`` with the equals sign: argparse takes a southern latitude, ``-35.36,...``, for an
+option otherwise.)
+
+The default vehicle profile is ``generic`` (any MAVLink multicopter, limits from the plan), so
+that exporting the paper's plan, which flies at up to 40 m/s, works with no options;
+``--vehicle arducopter`` or ``--vehicle px4`` check the plan against that autopilot's limits
+and write its parameter file.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from dataclasses import replace
+from pathlib import Path
+from typing import TextIO
+
+from mavlink_bridge.errors import MissionOptionError
+from mavlink_bridge.formats import FORMATS, mission_format, write_mission
+from mavlink_bridge.geodesy import DEFAULT_HOME, Home, parse_home
+from mavlink_bridge.mission import END_ACTIONS, ExportReport, plan_to_mission
+from mavlink_bridge.profiles import (DEFAULT_VEHICLE, PROFILES, format_parameter_file, get_profile,
+                                     parameter_path)
+from planner.errors import PlannerError
+from planner.plan import Plan, write_atomic
+
+
+def export_mission(plan: Plan, path: str | Path, fmt: str | None = None, home: Home | None = None,
+                   tolerance_m: float = 1.0, vehicle: str = DEFAULT_VEHICLE, end: str = "rtl") -> ExportReport:
+    """Write `plan` as a mission to `path`, and the vehicle's parameter file beside it.
+
+    fmt: ``waypoints`` or ``plan`` (from the suffix of `path` when None). home: the geodetic
+    point of the plan's origin (DEFAULT_HOME when None). tolerance_m: position bound of the
+    compression, m. vehicle: a profile name (mavlink_bridge.profiles.PROFILES). end: ``rtl`` or
+    ``land``. Nothing is written when the plan breaks a limit (MissionLimitError) or an option
+    is wrong (MissionOptionError). Returns the report, with the files written.
+    """
+    profile = get_profile(vehicle)
+    path = Path(path)
+    kind = mission_format(path, fmt)
+    mission, report = plan_to_mission(plan, home, tolerance_m=tolerance_m, profile=profile, end=end)
+    written = [write_mission(mission, path, kind, firmware_type=profile.firmware_type)]
+    param_file = parameter_path(profile, path)
+    if param_file is not None:
+        comment = (f"{profile.name} parameters for {path.name}, written by uav-ee-planner's export:\n"
+                   f"commanded speeds {report.min_speed_mps:g}..{report.max_speed_mps:g} m/s, "
+                   f"tolerance {tolerance_m:g} m")
+        write_atomic(param_file, format_parameter_file(profile, report.parameters, comment))
+        written.append(param_file)
+    return _with_files(report, written)
+
+
+def _with_files(report: ExportReport, files: list[Path]) -> ExportReport:
+    return replace(report, files=tuple(str(f) for f in files))
+
+
+def add_export_arguments(parser: argparse.ArgumentParser, json_flag: bool = True) -> argparse.ArgumentParser:
+    """Add the mission export options to `parser` (the `planner export` sub-parser).
+
+    Adds --mission (required), --format, --home, --tolerance-m, --vehicle, --end and, unless
+    `json_flag` is False (the caller defines its own), --json. The plan options (--scenario,
+    --plan) belong to the caller.
+    """
+    g = parser.add_argument_group("mission export")
+    g.add_argument("--mission", required=True, metavar="PATH",
+                   help="mission file to write (.waypoints: QGC WPL 110; .plan: QGroundControl)")
+    g.add_argument("--format", choices=FORMATS, default=None, help="mission format (default: from the suffix)")
+    g.add_argument("--home", default=None, metavar="LAT,LON,ALT",
+                   help=f"home point in degrees, degrees, metres AMSL; write --home=LAT,LON,ALT when LAT is "
+                        f"negative (default: ArduPilot SITL's CMAC, "
+                        f"{DEFAULT_HOME.lat_deg},{DEFAULT_HOME.lon_deg},{DEFAULT_HOME.alt_m:g})")
+    g.add_argument("--tolerance-m", type=float, default=1.0, metavar="X",
+                   help="how far the mission path may stray from the plan, m (default: 1)")
+    g.add_argument("--vehicle", choices=sorted(PROFILES), default=DEFAULT_VEHICLE,
+                   help=f"autopilot profile to check limits against and write parameters for "
+                        f"(default: {DEFAULT_VEHICLE}, any MAVLink multicopter with limits from the plan)")
+    g.add_argument("--end", choices=sorted(END_ACTIONS), default="rtl",
+                   help="what the mission ends with: return to launch or land in place (default: rtl)")
+    if json_flag:
+        g.add_argument("--json", action="store_true", help="print the export report as JSON")
+    return parser
+
+
+def format_report(report: ExportReport) -> str:
+    """A short human summary of an export."""
+    rows = [
+        ("vehicle", report.vehicle),
+        ("items", f"{report.items} (one waypoint per slot: {report.items_uncompressed})"),
+        ("waypoints", str(report.waypoints)),
+        ("speed changes", f"{report.speed_changes} ({report.min_speed_mps:g}..{report.max_speed_mps:g} m/s)"),
+        ("hold spans", f"{report.hold_spans} ({report.hold_time_s:g} s)"),
+        ("longest leg", f"{report.longest_leg_m:.1f} m"),
+        ("position error", f"{report.max_position_error_m:.3f} m (bound {report.tolerance_m:g} m)"),
+        ("timing error", f"{report.max_timing_error_s:.2f} s (bound {report.timing_tolerance_s:g} s per leg)"),
+        ("duration", f"{report.mission_duration_s:.1f} s (plan {report.plan_duration_s:g} s)"),
+        ("files", ", ".join(report.files)),
+    ]
+    width = max(len(k) for k, _ in rows)
+    return "\n".join(f"{k:<{width}}  {v}" for k, v in rows)
+
+
+def run_export(args: argparse.Namespace, plan: Plan, out: TextIO | None = None, err: TextIO | None = None) -> int:
+    """Export `plan` as the parsed `args` say; print the summary (or JSON with --json). Returns the exit code.
+
+    Errors print as one line ``ErrorType: message`` on stderr: exit code 2 for a bad option
+    (--home, --tolerance-m, ...), 1 when the plan breaks the vehicle's limits.
+    """
+    out = sys.stdout if out is None else out
+    err = sys.stderr if err is None else err
+    try:
+        home = parse_home(args.home) if getattr(args, "home", None) is not None else None
+        report = export_mission(plan, args.mission, fmt=getattr(args, "format", None), home=home,
+                                tolerance_m=getattr(args, "tolerance_m", 1.0),
+                                vehicle=getattr(args, "vehicle", DEFAULT_VEHICLE), end=getattr(args, "end", "rtl"))
+    except MissionOptionError as exc:
+        print(f"{type(exc).__name__}: {exc}", file=err)
+        return 2
+    except PlannerError as exc:
+        print(f"{type(exc).__name__}: {exc}", file=err)
+        return 1
+    if getattr(args, "json", False):
+        print(json.dumps(report.to_dict(), indent=1, allow_nan=False), file=out)
+    else:
+        print(format_report(report), file=out)
+    return 0

@@ -69,7 +69,9 @@ class CvxpyTrajectoryProblem(TrajectoryProblem):
                   + self.w_par * cp.sum(cp.power(cp.norm(u, 2, axis=1), 3)))
         prob = cp.Problem(cp.Maximize(R - lam * energy), cons)
         t0 = time.perf_counter()
-        prob.solve(solver=cp.CLARABEL, **_cvxpy_settings(self.settings))
+        # The SciPy canonicaliser is what cvxpy falls back to for this problem anyway; naming it
+        # avoids the warning.
+        prob.solve(solver=cp.CLARABEL, canon_backend=cp.SCIPY_CANON_BACKEND, **_cvxpy_settings(self.settings))
         wall = time.perf_counter() - t0
         if prob.status not in ("optimal", "optimal_inaccurate"):
             raise SolverError(f"trajectory SCA step (cvxpy): {prob.status}")

@@ -21,7 +21,7 @@ What differs from the paper's statement, and why:
   first-order expansion of log2(1 + gamma0/G) at G^t has (G^t + gamma0) G^t, used here.
 - Slack variables are kept only where a cone needs them: A >= |a|/g, B >= |v|^2/Vmax^2 (which
   also carries the speed limit as the linear B <= 1 and the blade term), L, M, S, and
-  Psi >= B^(3/2) for the parasite power (one power cone). phi and psi of the paper are
+  Psi >= B^(3/2) for the parasite power (two rotated cones, see below). phi and psi of the paper are
   these expressions, not separate slacks.
 - Everything is scaled: positions in units of Vmax*dt (so a slot's step is at most 1), power in
   units of the hover power P0 + Pi, rates in units of the current worst user's rate.
@@ -95,8 +95,8 @@ class TrajectoryProblem:
         # Variable layout: x[0..N] (2 each), then A, B, L, M, S, Psi (N each), then R.
         self.ix = lambda k, c: 2 * k + c
         base = 2 * (n + 1)
-        self.iA, self.iB, self.iL, self.iM, self.iS, self.iP = (base + j * n + np.arange(n) for j in range(6))
-        self.iR = base + 6 * n
+        self.iA, self.iB, self.iL, self.iM, self.iS, self.iP, self.iW = (base + j * n + np.arange(n) for j in range(7))
+        self.iR = base + 7 * n
         self.nv = self.iR + 1
         self._build_fixed()
 
@@ -188,12 +188,20 @@ class TrajectoryProblem:
         off = block(r, c, v, np.zeros(3 * N))
         self._s_off = off
         cones += [clarabel.SecondOrderConeT(3)] * N
-        # Parasite: (Psi, 1, B) in the power cone with exponent 2/3: B <= Psi^(2/3).
-        r = np.concatenate([r3, r3 + 2])
-        c = np.concatenate([self.iP, self.iB])
-        v = -np.ones(2 * N)
-        block(r, c, v, np.tile([0.0, 1.0, 0.0], N))
-        cones += [clarabel.PowerConeT(2.0 / 3.0)] * N
+        # Parasite: Psi >= B^(3/2) as two rotated cones through W: B^2 <= W Psi and W^2 <= B.
+        # (A power cone says it in one, but a single non-symmetric cone makes Clarabel leave
+        # its symmetric-cone steps for every iteration: slower, and more iterations.)
+        #   s = [W + Psi; W - Psi; 2B]  and  s = [B + 1; B - 1; 2W].
+        r = np.concatenate([r3, r3, r3 + 1, r3 + 1, r3 + 2])
+        c = np.concatenate([self.iW, self.iP, self.iW, self.iP, self.iB])
+        v = -np.concatenate([np.ones(N), np.ones(N), np.ones(N), -np.ones(N), 2 * np.ones(N)])
+        block(r, c, v, np.zeros(3 * N))
+        cones += [clarabel.SecondOrderConeT(3)] * N
+        r = np.concatenate([r3, r3 + 1, r3 + 2])
+        c = np.concatenate([self.iB, self.iB, self.iW])
+        v = -np.concatenate([np.ones(N), np.ones(N), 2 * np.ones(N)])
+        block(r, c, v, np.tile([1.0, -1.0, 0.0], N))
+        cones += [clarabel.SecondOrderConeT(3)] * N
         if self.model == "zeng":
             block(n, self.iL, np.ones(N), np.ones(N))
             cones.append(clarabel.ZeroConeT(N))

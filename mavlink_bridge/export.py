@@ -18,6 +18,7 @@ and write its parameter file.
 from __future__ import annotations
 
 import argparse
+import math
 import json
 import sys
 from dataclasses import replace
@@ -108,6 +109,19 @@ def format_report(report: ExportReport) -> str:
     return "\n".join(f"{k:<{width}}  {v}" for k, v in rows)
 
 
+def check_export_options(args: argparse.Namespace) -> None:
+    """Refuse bad export options before any work: --home, --format/suffix, --tolerance-m, the folder."""
+    if getattr(args, "home", None) is not None:
+        parse_home(args.home)
+    mission_format(args.mission, getattr(args, "format", None))
+    tol = getattr(args, "tolerance_m", 1.0)
+    if not (isinstance(tol, (int, float)) and math.isfinite(tol) and tol > 0):
+        raise MissionOptionError(f"--tolerance-m: must be a positive number of metres, got {tol!r}")
+    folder = Path(args.mission).parent
+    if not folder.is_dir():
+        raise MissionOptionError(f"--mission: folder {str(folder)!r} does not exist")
+
+
 def run_export(args: argparse.Namespace, plan: Plan, out: TextIO | None = None, err: TextIO | None = None) -> int:
     """Export `plan` as the parsed `args` say; print the summary (or JSON with --json). Returns the exit code.
 
@@ -117,6 +131,7 @@ def run_export(args: argparse.Namespace, plan: Plan, out: TextIO | None = None, 
     out = sys.stdout if out is None else out
     err = sys.stderr if err is None else err
     try:
+        check_export_options(args)
         home = parse_home(args.home) if getattr(args, "home", None) is not None else None
         report = export_mission(plan, args.mission, fmt=getattr(args, "format", None), home=home,
                                 tolerance_m=getattr(args, "tolerance_m", 1.0),

@@ -51,6 +51,8 @@ def solve_plan(scenario: Scenario, model: str, quiet: bool = False):
 def cmd_solve(args) -> int:
     from planner.plan import save_plan
 
+    if args.out and not Path(args.out).parent.is_dir():
+        raise ScenarioError(f"--out: folder {str(Path(args.out).parent)!r} does not exist")
     plan = solve_plan(_scenario(args), args.model, quiet=args.quiet)
     if args.out:
         save_plan(plan, args.out)
@@ -114,11 +116,18 @@ def cmd_figures(args) -> int:
 
 
 def cmd_export(args) -> int:
-    from mavlink_bridge.export import run_export  # the shell composes the packages; planner's library does not
+    # The shell composes the packages; planner's library never imports mavlink_bridge.
+    from mavlink_bridge.errors import MissionOptionError
+    from mavlink_bridge.export import check_export_options, run_export
     from planner.plan import load_plan
 
     if args.plan and args.scenario:
         raise ScenarioError("--plan and --scenario: give one, not both")
+    try:
+        check_export_options(args)  # before a solve that may take a while
+    except MissionOptionError as exc:
+        print(f"{type(exc).__name__}: {exc}", file=sys.stderr)
+        return 2
     plan = load_plan(args.plan) if args.plan else solve_plan(load_scenario(args.scenario), args.model,
                                                               quiet=args.quiet or args.json)
     return run_export(args, plan)

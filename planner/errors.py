@@ -3,7 +3,8 @@
     PlannerError
     ├── ScenarioError       a scenario file or value is wrong (names the field and value)
     ├── PlanFileError       a plan file cannot be read or breaks the contract
-    └── SolverError         a convex solve failed or the problem is infeasible
+    ├── SolverError         a convex solve failed or the problem is infeasible
+    └── OutputError         a result file cannot be written where asked
 
 `mavlink_bridge` and `sim` derive their own errors (mission files, link time-outs) from
 `PlannerError` so the command lines catch one type and print ``ErrorType: message``.
@@ -24,3 +25,7 @@ class PlanFileError(PlannerError, ValueError):
 
 class SolverError(PlannerError, RuntimeError):
     """A convex sub-problem could not be solved to the required accuracy."""
+
+
+class OutputError(PlannerError, OSError):
+    """A result file cannot be written (missing folder, no permission, disk full)."""

@@ -33,3 +33,22 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path):
     assert r.returncode == 2
     assert r.stderr.strip().count("\n") == 0 and "duration_s" in r.stderr and "-5" in r.stderr
     assert not list(tmp_path.iterdir())
+
+
+def test_export_options_are_checked_before_solving(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "planner.cli", "export", "--home=abc",
+                        "--mission", str(tmp_path / "x.waypoints")], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "--home" in r.stderr
+    assert "solving" not in r.stderr  # refused before the optimiser ran
+    assert not list(tmp_path.iterdir())
+
+
+def test_unwritable_output_is_one_line(tmp_path):
+    from planner.errors import OutputError
+    from planner.plan import write_atomic
+
+    with pytest.raises(OutputError, match="cannot write"):
+        write_atomic(tmp_path / "missing" / "plan.json", "{}")
+    r = subprocess.run([sys.executable, "-m", "planner.cli", "solve", "--T", "100", "--quiet",
+                        "--out", str(tmp_path / "missing" / "plan.json")], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "--out" in r.stderr and r.stderr.count("\n") == 1

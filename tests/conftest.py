@@ -2,7 +2,7 @@ import dataclasses
 
 import pytest
 
-from planner.params import Airframe, Channel, Scenario, load_scenario, validate
+from planner.params import load_scenario, validate
 
 
 @pytest.fixture(scope="session")

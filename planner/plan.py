@@ -22,6 +22,7 @@ import json
 import os
 import tempfile
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 from typing import Any
 
@@ -54,7 +55,8 @@ class Plan:
     def dt_s(self) -> float:
         return self.scenario.slot_s
 
-    @property
+    # A plan is not changed after it is made, so its evaluation is computed once.
+    @cached_property
     def power(self) -> PowerBreakdown:
         """Exact GPECM power of each slot."""
         return slot_power(self.scenario.airframe, self.positions_m, self.dt_s, "gpecm")
@@ -67,7 +69,7 @@ class Plan:
     def accelerations_mps2(self) -> np.ndarray:
         return slot_kinematics(self.positions_m, self.dt_s)[1]
 
-    @property
+    @cached_property
     def user_bits(self) -> np.ndarray:
         return user_bits(self.scenario, self.positions_m, self.schedule)
 

@@ -13,10 +13,19 @@ _STYLE = {"gpecm": ("GPECM", "tab:blue"), "zeng": ("Zeng PECM (under GPECM)", "t
           "pecm-ht": ("PECM-HT", "tab:green")}
 
 
-def _save(fig, path: Path) -> Path:
+def _finish(fig, ax, xlabel: str, ylabel: str, title: str, path: Path) -> Path:
+    """Label, grid and legend the axes, then write the figure atomically and close it."""
+    import matplotlib.pyplot as plt
+
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    ax.set_title(title)
     tmp = path.with_name(f".{path.name}.tmp.png")
     fig.savefig(tmp, dpi=120, bbox_inches="tight")
     tmp.replace(path)
+    plt.close(fig)
     return path
 
 
@@ -43,27 +52,17 @@ def make_figures(scenario: Scenario, out: Path, durations: list[float],
     u = scenario.users
     ax.plot(u[:, 0], u[:, 1], "k^", ms=9, label="ground users")
     ax.plot(*scenario.start, "ks", ms=7, label="start / end")
-    ax.set_xlabel("x (m, east)")
-    ax.set_ylabel("y (m, north)")
     ax.set_aspect("equal")
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
-    ax.set_title(f"Trajectories, T = {scenario.duration_s:g} s")
-    paths.append(_save(fig, out / "fig2_trajectories.png"))
-    plt.close(fig)
+    paths.append(_finish(fig, ax, "x (m, east)", "y (m, north)", f"Trajectories, T = {scenario.duration_s:g} s",
+                         out / "fig2_trajectories.png"))
 
     fig, ax = plt.subplots(figsize=(7, 4))
     for s, plan in plans.items():
         label, colour = _STYLE[s]
         t = np.arange(len(plan.schedule)) * scenario.slot_s
         ax.plot(t, plan.power.total_w, color=colour, lw=1, label=label)
-    ax.set_xlabel("time (s)")
-    ax.set_ylabel("propulsion power, exact GPECM (W)")
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
-    ax.set_title("Instantaneous propulsion power")
-    paths.append(_save(fig, out / "fig3_power.png"))
-    plt.close(fig)
+    paths.append(_finish(fig, ax, "time (s)", "propulsion power, exact GPECM (W)",
+                         "Instantaneous propulsion power", out / "fig3_power.png"))
 
     ee = {s: [] for s in _STYLE}
     for t in durations:
@@ -75,11 +74,6 @@ def make_figures(scenario: Scenario, out: Path, durations: list[float],
     for s, values in ee.items():
         label, colour = _STYLE[s]
         ax.plot(durations, values, "o-", color=colour, label=label)
-    ax.set_xlabel("T (s)")
-    ax.set_ylabel("energy efficiency (bit/J)")
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
-    ax.set_title("EE against mission duration")
-    paths.append(_save(fig, out / "fig4_ee_vs_T.png"))
-    plt.close(fig)
+    paths.append(_finish(fig, ax, "T (s)", "energy efficiency (bit/J)", "EE against mission duration",
+                         out / "fig4_ee_vs_T.png"))
     return paths

@@ -1,8 +1,11 @@
 import dataclasses
 
+import numpy as np
 import pytest
 
+from planner.baselines import hover_tour
 from planner.params import load_scenario, validate
+from planner.plan import Plan
 
 
 @pytest.fixture(scope="session")
@@ -21,3 +24,13 @@ def small():
 @pytest.fixture(scope="session")
 def small_accel(small):
     return validate(dataclasses.replace(small, duration_s=50.0, max_accel_mps2=4.0))
+
+
+@pytest.fixture(scope="module")
+def mission():
+    """The paper's PECM-HT plan as a mission (holds, speed changes, few items)."""
+    from mavlink_bridge import plan_to_mission
+
+    s = load_scenario()
+    m, _ = plan_to_mission(Plan(s, "pecm-ht", hover_tour(s), np.full(s.n_slots, -1)))
+    return m

@@ -8,20 +8,12 @@ import numpy as np
 import pytest
 from pymavlink import mavutil
 
-from mavlink_bridge import Mission, MissionFileError, load_mission, plan_to_mission, write_mission
+from mavlink_bridge import MissionFileError, load_mission, plan_to_mission, write_mission
 from mavlink_bridge.profiles import get_profile
-from planner.baselines import hover_tour
 from planner.params import load_scenario
 from planner.plan import Plan
 
 mavlink = mavutil.mavlink
-
-
-@pytest.fixture(scope="module")
-def mission() -> Mission:
-    s = load_scenario()
-    m, _ = plan_to_mission(Plan(s, "pecm-ht", hover_tour(s), np.full(s.n_slots, -1)))
-    return m
 
 
 def test_plan_file_has_the_qgroundcontrol_structure(mission, tmp_path):

@@ -10,18 +10,11 @@ from pymavlink import mavutil, mavwp
 
 from mavlink_bridge import Home, Mission, MissionFileError, MissionItem, load_mission, plan_to_mission, write_mission
 from mavlink_bridge.formats import format_waypoints
-from planner.baselines import feasible_start, hover_tour
+from planner.baselines import feasible_start
 from planner.params import PAPER_SCENARIO, load_scenario
 from planner.plan import Plan
 
 mavlink = mavutil.mavlink
-
-
-@pytest.fixture(scope="module")
-def mission() -> Mission:
-    s = load_scenario()
-    m, _ = plan_to_mission(Plan(s, "pecm-ht", hover_tour(s), np.full(s.n_slots, -1)))
-    return m
 
 
 def test_mission_round_trips_through_mavwp(mission, tmp_path):

@@ -26,7 +26,7 @@ from planner.baselines import feasible_start, hover_tour
 from planner.errors import SolverError
 from planner.params import Scenario
 from planner.plan import Plan
-from planner.scheduling import round_schedule, schedule_lp, schedule_one_hot, solver_settings
+from planner.scheduling import ScheduleLP, round_schedule, schedule_lp, schedule_one_hot, solver_settings
 from planner.trajectory import TrajectoryProblem, rates_at
 
 MODELS = ("gpecm", "zeng")
@@ -101,7 +101,8 @@ def optimise(scenario: Scenario, model: str = "gpecm", options: SolveOptions | N
 
         problem = CvxpyTrajectoryProblem(scenario, model, settings=settings)
     elif options.backend == "clarabel":
-        problem, lp_solve = TrajectoryProblem(scenario, model, settings=settings), schedule_lp
+        problem = TrajectoryProblem(scenario, model, settings=settings)
+        lp_solve = ScheduleLP(scenario.n_slots, len(scenario.users_m), settings).solve
     else:
         raise ValueError(f"backend: expected 'clarabel' or 'cvxpy', got {options.backend!r}")
     q = feasible_start(scenario) if start is None else np.asarray(start, dtype=float)
@@ -113,7 +114,7 @@ def optimise(scenario: Scenario, model: str = "gpecm", options: SolveOptions | N
     alpha = None
     for iteration in range(1, options.max_iterations + 1):
         t_lp = time.perf_counter()
-        alpha, _ = lp_solve(rates_at(scenario, q), settings)
+        alpha, _ = lp_solve(rates_at(scenario, q))
         counter.clarabel_seconds += time.perf_counter() - t_lp  # the LP is one Clarabel call
         counter.solves += 1
         q = _sca_step(problem, q, alpha, options, counter)
@@ -128,7 +129,7 @@ def optimise(scenario: Scenario, model: str = "gpecm", options: SolveOptions | N
             break
         ee_prev = ee
     # The LP once more at the final trajectory, then the binary decision.
-    alpha, _ = lp_solve(rates_at(scenario, q), settings)
+    alpha, _ = lp_solve(rates_at(scenario, q))
     counter.solves += 1
     schedule = round_schedule(alpha)
     best_q, best_ee = q, _exact_ee(scenario, q, schedule)

@@ -99,6 +99,7 @@ class TrajectoryProblem:
         self.iR = base + 7 * n
         self.nv = self.iR + 1
         self._build_fixed()
+        self._solver, self._solver_key = None, None
 
     # --- assembly helpers -------------------------------------------------------------------
     def _build_fixed(self) -> None:
@@ -280,16 +281,14 @@ class TrajectoryProblem:
         b[s0] = c0 + 1.0
         b[s0 + 1] = c0 - 1.0
         # Rate cones, one per user: sum_n w |x_n - g_k|^2 <= const_k - R.
-        rr, rc, rv, rb, rate_cones = self._rate_cones(positions_m, alpha, rate_scale)
+        rr, rc, rv, rb, rate_cones, key = self._rate_cones(positions_m, alpha, rate_scale)
         A = sp.csc_matrix((np.concatenate([vals, rv]),
                            (np.concatenate([self._rows, rr + self._nrows]), np.concatenate([self._cols, rc]))),
                           shape=(self._nrows + len(rb), self.nv))
         bvec = np.concatenate([b, rb])
         c = lam * self._cobj
         c[self.iR] = -1.0
-        solver = clarabel.DefaultSolver(sp.csc_matrix((self.nv, self.nv)), c, A, bvec,
-                                        self._cones + rate_cones, self.settings or _default_settings())
-        sol = solver.solve()
+        sol = self._solve(c, A, bvec, rate_cones, key)
         status = str(sol.status)
         if status not in ("Solved", "AlmostSolved"):
             raise SolverError(f"trajectory SCA step: Clarabel status {status} (N={N}, model={self.model})")
@@ -299,6 +298,22 @@ class TrajectoryProblem:
         rate = float(x[self.iR])
         energy = self.const_power + float(self._cobj @ x)
         return StepResult(q, rate - lam * energy, rate, energy, float(sol.solve_time), int(sol.iterations), status)
+
+    def _solve(self, c, A, b, rate_cones, key):
+        """Solve, reusing the previous Clarabel solver when the sparsity pattern is the same.
+
+        The pattern changes only with the set of scheduled slots of each user (`key`); when it
+        is unchanged, the data are updated in place and Clarabel keeps its symbolic
+        factorisation and set-up (about a sixth of a solve at N = 150).
+        """
+        settings = self.settings or _default_settings()
+        if self._solver is not None and key == self._solver_key and self._solver.is_data_update_allowed():
+            self._solver.update(q=c, A=A.data, b=b)
+        else:
+            self._solver = clarabel.DefaultSolver(sp.csc_matrix((self.nv, self.nv)), c, A, b,
+                                                  self._cones + rate_cones, settings)
+            self._solver_key = key
+        return self._solver.solve()
 
     def _set_rows(self, vals: np.ndarray, rows: np.ndarray, cols: np.ndarray, new: np.ndarray) -> None:
         """Overwrite the fixed-pattern entries at (rows[i], cols[i]) with new[i]."""
@@ -329,13 +344,14 @@ class TrajectoryProblem:
         se = np.log2(1.0 + g0 / d2)
         slope = g0 / (np.log(2.0) * d2 * (d2 + g0))  # -d/dG log2(1 + g0/G) at G^t
         al = np.asarray(alpha, dtype=float)
-        rows, cols, vals, bs, cones = [], [], [], [], []
+        rows, cols, vals, bs, cones, supports = [], [], [], [], [], []
         row = 0
         for k in range(users.shape[0]):
             wts = al[:, k] * slope[:, k] * self.lq ** 2 / rate_scale
             const = np.sum(al[:, k] * (se[:, k] + slope[:, k] * (d2[:, k] - h2))) / rate_scale
             # Slot 0 communicates from the fixed start point: its term is a constant.
             sel = np.nonzero(al[1:, k] > _ALPHA_MIN)[0] + 1
+            supports.append(sel)
             g = users[k] / self.lq
             fixed = wts[0] * np.sum((sc.start / self.lq - g) ** 2)
             ck = const - fixed
@@ -356,7 +372,8 @@ class TrajectoryProblem:
             bs.append(b_full)
             cones.append(clarabel.SecondOrderConeT(2 + 2 * m))
             row += 2 + 2 * m
-        return np.concatenate(rows), np.concatenate(cols), np.concatenate(vals), np.concatenate(bs), cones
+        key = tuple(s.tobytes() for s in supports)
+        return np.concatenate(rows), np.concatenate(cols), np.concatenate(vals), np.concatenate(bs), cones, key
 
 
 class _KeyMap:
@@ -374,9 +391,9 @@ class _KeyMap:
 
 
 def _default_settings() -> clarabel.DefaultSettings:
-    s = clarabel.DefaultSettings()
-    s.verbose = False
-    return s
+    from planner.scheduling import solver_settings
+
+    return solver_settings()
 
 
 def rates_at(scenario: Scenario, positions_m: np.ndarray) -> np.ndarray:

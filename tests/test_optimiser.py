@@ -131,3 +131,30 @@ def test_paper_scenario_reaches_the_reference_ee(paper):
     check_feasible(plan)
     assert plan.converged
     assert plan.ee_bits_per_joule >= 2090.0
+
+
+def test_reused_solver_gives_the_same_step_as_a_fresh_one(small):
+    """Clarabel's in-place data update (same pattern, new values) solves the new problem."""
+    q = feasible_start(small)
+    alpha = schedule_lp(rates_at(small, q))[0]
+    one_hot = np.eye(len(small.users_m))[np.argmax(alpha, axis=1)]  # fixed support: reuse kicks in
+    reused = TrajectoryProblem(small, "gpecm")
+    lam = 1.0 / (reused.surrogate_power_w(q).sum() / reused.ph)
+    q1 = reused.step(q, one_hot, lam, 1.0).positions_m
+    solver_before = reused._solver
+    second = reused.step(q1, one_hot, lam, 1.0)
+    assert reused._solver is solver_before  # the pattern was the same: no new solver
+    fresh = TrajectoryProblem(small, "gpecm").step(q1, one_hot, lam, 1.0)
+    assert second.objective == pytest.approx(fresh.objective, abs=1e-7)
+    assert np.max(np.abs(second.positions_m - fresh.positions_m)) < 1e-3
+
+
+def test_reused_schedule_lp_matches_a_fresh_one(small):
+    from planner.scheduling import ScheduleLP
+
+    lp = ScheduleLP(small.n_slots, len(small.users_m))
+    first, second = rates_at(small, hover_tour(small)), rates_at(small, feasible_start(small)[::-1])
+    lp.solve(first)
+    alpha, rate = lp.solve(second)
+    assert rate == pytest.approx(schedule_lp(second)[1], rel=1e-7)
+    assert np.min(np.sum(alpha * second, axis=0)) == pytest.approx(rate, rel=1e-6)

@@ -1,4 +1,4 @@
-"""`planner`: solve, compare, figures, export. A thin shell over the library.
+"""`planner`: solve, compare, figures, export, upload. A thin shell over the library.
 
 Errors the product raises on purpose print as one line ``ErrorType: message`` and exit 2.
 """
@@ -133,6 +133,12 @@ def cmd_export(args) -> int:
     return run_export(args, plan)
 
 
+def cmd_upload(args) -> int:
+    from mavlink_bridge.upload import run_upload
+
+    return run_upload(args)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="planner", description="Energy-efficient UAV trajectory and schedule (GPECM).")
     sub = p.add_subparsers(dest="command", required=True)
@@ -165,14 +171,16 @@ def build_parser() -> argparse.ArgumentParser:
     src.add_argument("--plan", help="export an existing plan JSON instead of solving")
     e.add_argument("--model", choices=SCHEMES, default="gpecm", help="scheme to solve when no --plan is given")
     e.add_argument("--quiet", action="store_true")
-    try:
-        from mavlink_bridge.export import add_export_arguments
-    except ImportError:  # pragma: no cover - mavlink_bridge missing from a broken install
-        add_export_arguments = None
-    if add_export_arguments is not None:
-        add_export_arguments(e)
+    # The shell composes the packages (planner's library never imports mavlink_bridge).
+    from mavlink_bridge.export import add_export_arguments
+    from mavlink_bridge.upload import add_upload_arguments
+
+    add_export_arguments(e)
     e.set_defaults(func=cmd_export)
 
+    u = sub.add_parser("upload", help="upload a mission to a vehicle over MAVLink (and --verify it)")
+    add_upload_arguments(u)
+    u.set_defaults(func=cmd_upload)
     return p
 
 

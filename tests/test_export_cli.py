@@ -50,7 +50,11 @@ def test_public_surface_is_sorted_and_stable():
         "DEFAULT_HOME", "DEFAULT_VEHICLE", "ExportReport", "Home", "Mission", "MissionFileError", "MissionItem",
         "MissionLimitError", "MissionOptionError", "MissionTimeline", "PROFILES", "VehicleProfile",
         "add_export_arguments", "export_mission", "geodetic_to_local", "get_profile", "load_mission",
-        "local_to_geodetic", "parse_home", "plan_to_mission", "run_export", "write_mission"}
+        "local_to_geodetic", "parse_home", "plan_to_mission", "run_export", "write_mission",
+        # the mission protocol
+        "EmptyMissionError", "LinkError", "LinkTimeoutError", "MissionRejectedError", "MissionServer",
+        "MissionVehicle", "MissionVerifyError", "SigningKeyError", "TransferReport", "download_mission",
+        "open_link", "setup_signing", "upload_mission", "verify_mission"}
 
 
 def test_errors_derive_from_planner_error():

@@ -1,17 +1,166 @@
-"""`sim`: the replay simulator's command line. Replay, review and stream are not built yet."""
+"""`sim`: replay a mission with the kinematic vehicle into an MCAP log, and review a log. A thin shell.
+
+    sim replay MISSION [--plan plan.json] [--scenario FILE] --mcap flight.mcap [--rate HZ] [--accel A]
+               [--radius M] [--speed V] [--time-origin UNIX_NS] [--json]
+    sim review flight.mcap [--plots DIR] [--json]
+
+Errors the product raises on purpose print as one line ``ErrorType: message`` and exit 2; an
+interrupted replay (Ctrl-C or SIGTERM) finishes the log of the steps written, marked
+interrupted, and exits 130.
+"""
 
 from __future__ import annotations
 
 import argparse
+import json
+import signal
 import sys
+import time
+from pathlib import Path
+
+from planner.errors import PlannerError
+from sim.errors import SimOptionError
+
+
+def _replay_table(res: dict) -> str:
+    rows = [("flight time", f"{res['flight_time_s']:.2f} s (mission {res['mission_time_s']:.2f} s"
+                            + (f", planned {res['planned_time_s']:g} s)" if "planned_time_s" in res else ")")),
+            ("energy", f"{res['energy_j']:.0f} J (mission {res['mission_energy_j']:.0f} J"
+                       + (f", planned {res['planned_energy_j']:.0f} J)" if "planned_energy_j" in res else ")")),
+            ("acceleration limit", f"{res['accel_mps2']:g} m/s^2 ({res['accel_source']})")]
+    if "ee_planned_bits_per_joule" in res:
+        ee_p, ee_f = res["ee_planned_bits_per_joule"], res["ee_flown_bits_per_joule"]
+        rows += [("EE planned", f"{ee_p:.1f} bit/J"),
+                 ("EE flown", f"{ee_f:.1f} bit/J ({100 * (ee_f / ee_p - 1):+.2f} %)"),
+                 ("  difference", f"{res['ee_difference_bits_per_joule']:+.1f} bit/J, of which:")]
+        labels = {"timing": "timing (flown clock, plan positions)", "path_error": "path error (flown positions)",
+                  "speed_profile": "speed profile (energy at a = 0)",
+                  "acceleration": "acceleration (start, speed changes, corners)"}
+        for key, value in res["ee_difference_terms"].items():
+            rows.append((f"    {labels[key]}", f"{value:+.1f} bit/J"))
+        rows.append(("max path error", f"{res['max_path_error_m']:.2f} m from the planned path "
+                                       f"(tracking {res['max_tracking_error_m']:.1f} m at equal mission time)"))
+    else:
+        rows += [("EE flown", f"{res['ee_flown_bits_per_joule']:.1f} bit/J (best schedule for the flown path)"),
+                 ("max path error", f"{res['max_path_error_m']:.2f} m from the mission's legs")]
+    rows += [("EE whole flight", f"{res['ee_whole_flight_bits_per_joule']:.1f} bit/J (with take-off and landing)"),
+             ("EE best schedule", f"{res['ee_best_schedule_bits_per_joule']:.1f} bit/J (LP on the flown path)"),
+             ("log", res["mcap"])]
+    width = max(len(k) for k, _ in rows)
+    return "\n".join(f"{k:<{width}}  {v}" for k, v in rows)
+
+
+def _interrupt_on_sigterm() -> None:
+    def handler(signum, frame):
+        raise KeyboardInterrupt
+    try:
+        signal.signal(signal.SIGTERM, handler)
+    except ValueError:  # pragma: no cover - not the main thread
+        pass
+
+
+def cmd_replay(args) -> int:
+    from mavlink_bridge.formats import load_mission
+    from planner.params import load_scenario
+    from planner.plan import load_plan
+    from sim.log import Attachment, write_log
+    from sim.replay import replay
+    from sim.vehicle import VehicleConfig
+
+    out = Path(args.mcap)
+    if not out.parent.is_dir():
+        raise SimOptionError(f"--mcap: folder {str(out.parent)!r} does not exist")
+    if out.suffix.lower() != ".mcap":
+        raise SimOptionError(f"--mcap: expected a .mcap file name, got {args.mcap!r}")
+    origin = args.time_origin if args.time_origin is not None else time.time_ns() // 1_000_000_000 * 1_000_000_000
+    if origin <= 0:
+        raise SimOptionError(f"--time-origin: expected positive UNIX nanoseconds, got {origin!r}")
+    cfg = VehicleConfig(rate_hz=args.rate, accept_radius_m=args.radius, default_speed_mps=args.speed).check()
+    mission_path = Path(args.mission)
+    try:
+        mission_bytes = mission_path.read_bytes()
+    except OSError as exc:
+        from mavlink_bridge.errors import MissionFileError
+        raise MissionFileError(f"mission file {mission_path}: cannot read ({exc.strerror})") from None
+    mission = load_mission(mission_path)
+    plan = plan_att = None
+    if args.plan:
+        plan = load_plan(args.plan)
+        plan_att = Attachment(Path(args.plan).name, "application/json", Path(args.plan).read_bytes())
+    scenario = load_scenario(args.scenario) if args.scenario else None
+    media = "application/json" if mission_path.suffix.lower() == ".plan" else "text/plain"
+    r = replay(mission, plan, scenario, config=cfg, accel_mps2=args.accel)
+    _interrupt_on_sigterm()
+    res = write_log(r, out, origin, Attachment(mission_path.name, media, mission_bytes), plan_att)
+    res["mcap"] = str(out)
+    if args.json:
+        print(json.dumps(res, indent=1, allow_nan=False))
+    else:
+        print(_replay_table(res))
+    return 0
+
+
+def cmd_review(args) -> int:
+    from sim.review import format_summary, make_plots, read_log, summarise_log
+
+    log = read_log(args.log)
+    s = summarise_log(log)
+    if args.plots:
+        folder = Path(args.plots)
+        if folder.exists() and not folder.is_dir():
+            raise SimOptionError(f"--plots: {args.plots!r} is not a folder")
+        s["plots"] = [str(p) for p in make_plots(log, folder)]
+    if args.json:
+        print(json.dumps(s, indent=1, allow_nan=False))
+    else:
+        print(format_summary(s))
+        for p in s.get("plots", []):
+            print(p)
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="sim", description="Kinematic replay of MAVLink missions into MCAP flight logs.")
+    sub = p.add_subparsers(dest="command", required=True)
+    r = sub.add_parser("replay", help="fly a mission with the kinematic vehicle; write an MCAP log")
+    r.add_argument("mission", help="mission file (.waypoints QGC WPL 110, or .plan)")
+    r.add_argument("--plan", help="the plan the mission was exported from: serve its schedule, compare its EE")
+    r.add_argument("--scenario", help="scenario TOML for users, airframe and link (default: the plan's, "
+                                      "else the paper's)")
+    r.add_argument("--mcap", required=True, help="flight log to write (.mcap)")
+    r.add_argument("--rate", type=float, default=50.0, help="simulation and log rate, Hz (default: 50)")
+    r.add_argument("--accel", type=float, default=None,
+                   help="horizontal acceleration limit, m/s^2 (default: the scenario's max_accel_mps2; else with "
+                        "--plan the plan's peak |a| (5.23 for the paper's plan); else 2.5, WPNAV_ACCEL)")
+    r.add_argument("--radius", type=float, default=2.0, help="waypoint acceptance radius, m (WPNAV_RADIUS; default 2)")
+    r.add_argument("--speed", type=float, default=10.0,
+                   help="speed before any DO_CHANGE_SPEED and for RTL, m/s (WPNAV_SPEED; default 10)")
+    r.add_argument("--time-origin", type=int, default=None, metavar="UNIX_NS",
+                   help="UNIX time of the first step, ns (default: now, whole seconds)")
+    r.add_argument("--json", action="store_true", help="print the results as JSON")
+    r.set_defaults(func=cmd_replay)
+    v = sub.add_parser("review", help="summary and plots of a flight log")
+    v.add_argument("log", help="flight log (.mcap) written by sim replay")
+    v.add_argument("--plots", metavar="DIR", help="write track.png, power.png and snr.png here")
+    v.add_argument("--json", action="store_true", help="print the summary as JSON")
+    v.set_defaults(func=cmd_review)
+    return p
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="sim", description="Kinematic replay of exported missions "
-                                     "(replay, review, stream: not available in this version).")
-    parser.parse_args(argv)
-    print("sim: no simulator commands in this version yet; missions come from 'planner export'", file=sys.stderr)
-    return 2
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except PlannerError as exc:
+        print(f"{type(exc).__name__}: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt as exc:
+        from sim.log import ReplayInterrupted
+        if isinstance(exc, ReplayInterrupted):
+            print(f"Interrupted: {exc}", file=sys.stderr)
+        else:
+            print("Interrupted", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -1,0 +1,287 @@
+"""Replay: the vehicle flies the mission; each step's power and links come from `planner`'s models.
+
+Units: metres, seconds, watts, joules, bit/s; EE in bits per joule.
+
+Per step k (t = k dt, dt = 1/rate):
+
+- Propulsion power: planner.power.propulsion_power (exact GPECM, kappa with a.v) of the
+  horizontal velocity and acceleration, plus a climb term. **Climb model:** climbing at v_z > 0
+  costs the rate of potential energy gain, climb_w = W v_z (W the weight, N); descending costs
+  nothing extra and recovers nothing (climb_w = 0), and the vertical acceleration of the brief
+  take-off and landing transients (<= WPNAV_ACCEL_Z) is neglected. total_w = blade + induced +
+  parasite + climb.
+- Links: planner.channel.snr of every user from the vehicle's actual position and height above
+  home (clamped to at least 1 m, the reference distance of the path loss), snr_db =
+  10 log10(SNR), rate_bps = B log2(1 + SNR).
+- Schedule: with a plan, the user the plan serves at the point of the mission the vehicle has
+  reached (Flight.mission_time_s, the mission's ideal clock mapped by progress along each leg,
+  gives the plan slot floor(t / slot_s)); without one, the best schedule for the flown path.
+  The best schedule is always computed too: the scheduling LP (planner.scheduling.schedule_lp)
+  over the flown mission in bins of the plan's slot (1 s without a plan), on each bin's mean
+  spectral efficiency, rounded to one user per bin.
+- Energy integrates total_w with the left rectangle rule: E = sum_k P_k dt.
+
+The EE comparison with the plan covers what the plan models: the mission phase, from reaching
+the first waypoint to leaving the last, without take-off, return and landing. The difference
+EE_flown - EE_planned is split into four terms that add up to it exactly, substituting one
+factor at a time: `timing` (the plan's positions and schedule held for the flown time of each
+slot), `path_error` (flown positions instead of planned ones), `speed_profile` (energy at zero
+acceleration, flown speeds against planned ones) and `acceleration` (the energy of the
+accelerations: the start from rest, speed changes, corners).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from mavlink_bridge.mission import Mission
+from planner.channel import snr as channel_snr
+from planner.params import Scenario, load_scenario
+from planner.plan import Plan
+from planner.power import PowerBreakdown, propulsion_power
+from planner.scheduling import round_schedule, schedule_lp
+from sim.errors import SimOptionError
+from sim.vehicle import PHASES, Flight, VehicleConfig, fly
+
+#: WPNAV_ACCEL's default, used when neither the plan nor the scenario sets an acceleration limit.
+DEFAULT_ACCEL_MPS2 = 2.5
+#: Below this height (m) the path loss is taken at this distance (the reference distance of rho0).
+MIN_LINK_DISTANCE_M = 1.0
+
+
+def default_accel(plan: Plan | None, scenario: Scenario | None) -> tuple[float, str]:
+    """The horizontal acceleration limit to fly with when none is given, m/s^2, and where it came from.
+
+    The scenario's max_accel_mps2 when it sets one (the plan's scenario first); else, with a
+    plan, the largest |a| along the planned path (rounded up to 0.01 m/s^2), so the vehicle can
+    fly what was planned: the paper's plan has no limit and reaches 5.22 m/s^2, which a stock
+    ArduCopter (WPNAV_ACCEL 2.5 m/s^2) cannot; else WPNAV_ACCEL's default, 2.5 m/s^2. The plan's
+    last slot is left out: a[N-1] is the plan's convention of stopping dead within one slot at
+    q[N] (16.6 m/s^2 in the paper's plan), not an acceleration of its path. On the paper's
+    mission the flown EE is best near this value: a lower limit loses time to every speed
+    change, a higher one spends energy on harder accelerations.
+    """
+    for source, sc in (("plan scenario max_accel_mps2", plan.scenario if plan else None),
+                       ("scenario max_accel_mps2", scenario)):
+        if sc is not None and sc.max_accel_mps2 is not None:
+            return float(sc.max_accel_mps2), source
+    if plan is not None:
+        peak = float(np.max(np.linalg.norm(plan.accelerations_mps2[:-1], axis=1), initial=0.0))
+        return max(math.ceil(peak * 100.0) / 100.0, DEFAULT_ACCEL_MPS2), "plan peak |a|"
+    return DEFAULT_ACCEL_MPS2, "WPNAV_ACCEL default"
+
+
+@dataclass
+class Replay:
+    """A flown mission and its per-step evaluation (arrays over the n steps of `flight`)."""
+
+    mission: Mission
+    scenario: Scenario
+    flight: Flight
+    power: PowerBreakdown
+    climb_w: np.ndarray  # (n,)
+    total_w: np.ndarray  # (n,) blade + induced + parasite + climb
+    snr_db: np.ndarray  # (n, K)
+    rate_bps: np.ndarray  # (n, K)
+    scheduled: np.ndarray  # (n,) user served, -1 for none
+    best: np.ndarray  # (n,) user of the best schedule for the flown path, -1 outside the mission
+    plan: Plan | None = None
+    accel_source: str = ""
+    results: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def n_steps(self) -> int:
+        return self.flight.n_steps
+
+
+def _segment_distance(points: np.ndarray, path: np.ndarray, near: np.ndarray, half: int = 6) -> np.ndarray:
+    """Distance (m) from each of points (n, 2) to the polyline path (M, 2).
+
+    Only the segments near[i] - half .. near[i] + half are searched for point i (near: the
+    segment the point is expected by, from the mission's progress), so the cost is linear.
+    """
+    if len(points) == 0:
+        return np.zeros(0)
+    a, d = path[:-1], np.diff(path, axis=0)
+    j = np.clip(np.asarray(near)[:, None] + np.arange(-half, half + 1)[None, :], 0, len(a) - 1)
+    dd = np.maximum(np.einsum("nmj,nmj->nm", d[j], d[j]), 1e-18)
+    rel = points[:, None, :] - a[j]
+    u = np.clip(np.einsum("nmj,nmj->nm", rel, d[j]) / dd, 0.0, 1.0)
+    return np.min(np.linalg.norm(rel - u[..., None] * d[j], axis=-1), axis=1)
+
+
+def _best_schedule(flight: Flight, rate_se: np.ndarray, bin_s: float) -> np.ndarray:
+    """Rounded LP schedule over the mission phase in bins of bin_s, as a user per step (-1 outside)."""
+    best = np.full(flight.n_steps, -1)
+    idx = np.flatnonzero(flight.in_phase("mission"))
+    if len(idx) == 0:
+        return best
+    per_bin = max(1, int(round(bin_s / flight.dt_s)))
+    bins = (idx - idx[0]) // per_bin
+    n_bins = int(bins[-1]) + 1
+    k = rate_se.shape[1]
+    sums = np.zeros((n_bins, k))
+    np.add.at(sums, bins, rate_se[idx])
+    counts = np.bincount(bins, minlength=n_bins)[:, None]
+    alpha, _ = schedule_lp(sums / counts)
+    best[idx] = round_schedule(alpha)[bins]
+    return best
+
+
+def replay(mission: Mission, plan: Plan | None = None, scenario: Scenario | None = None,
+           config: VehicleConfig | None = None, accel_mps2: float | None = None) -> Replay:
+    """Fly `mission` and evaluate it.
+
+    plan: the plan the mission was exported from (its schedule is served, its EE compared);
+    scenario: users, airframe and channel (default: the plan's, else the paper's); config: the
+    waypoint controller; accel_mps2: its horizontal acceleration limit, m/s^2, replacing
+    config.accel_mps2 (None: default_accel(plan, scenario)).
+    """
+    sc = scenario if scenario is not None else (plan.scenario if plan is not None else load_scenario())
+    if accel_mps2 is None:
+        accel_mps2, source = default_accel(plan, scenario)
+    else:
+        source = "option"
+    if isinstance(accel_mps2, bool) or not (isinstance(accel_mps2, (int, float)) and math.isfinite(accel_mps2)
+                                            and accel_mps2 > 0):
+        raise SimOptionError(f"--accel: must be a positive number of m/s^2, got {accel_mps2!r}")
+    cfg = dataclasses.replace(config or VehicleConfig(), accel_mps2=float(accel_mps2))
+    flight = fly(mission, cfg)
+    af = sc.airframe
+    vel, acc = flight.velocity_mps, flight.acceleration_mps2
+    power = propulsion_power(af, vel[:, :2], acc[:, :2], "gpecm")
+    climb = af.weight_n * np.maximum(vel[:, 2], 0.0)
+    total = power.total_w + climb
+    height = np.maximum(flight.position_m[:, 2], MIN_LINK_DISTANCE_M)[:, None]
+    gamma = channel_snr(sc, flight.position_m[:, :2], altitude_m=height)
+    se = np.log2(1.0 + gamma)
+    bin_s = plan.dt_s if plan is not None else 1.0
+    best = _best_schedule(flight, se, bin_s)
+    mission_steps = flight.in_phase("mission")
+    if plan is not None:
+        if plan.scenario.users.shape != sc.users.shape:
+            raise SimOptionError(f"--scenario: {len(sc.users_m)} users, but the plan schedules "
+                                 f"{len(plan.scenario.users_m)}")
+        slot = _plan_slot(flight, plan)
+        scheduled = np.where(mission_steps, plan.schedule[slot], -1)
+    else:
+        scheduled = best.copy()
+    r = Replay(mission, sc, flight, power, climb, total, 10.0 * np.log10(gamma), sc.channel.bandwidth_hz * se,
+               scheduled, best, plan, source)
+    r.results = summarise(r)
+    return r
+
+
+def _plan_slot(flight: Flight, plan: Plan) -> np.ndarray:
+    """The plan slot of each step: floor(mission clock / slot_s), within 0..N-1 (0 outside the mission)."""
+    tau = np.nan_to_num(flight.mission_time_s, nan=0.0)
+    return np.clip(np.floor(tau / plan.dt_s + 1e-9).astype(int), 0, len(plan.schedule) - 1)
+
+
+def _user_bits(rate_bps: np.ndarray, scheduled: np.ndarray, dt: float) -> np.ndarray:
+    k = rate_bps.shape[1]
+    served = scheduled[:, None] == np.arange(k)[None, :]
+    return np.sum(rate_bps * served, axis=0) * dt
+
+
+def summarise(r: Replay, n: int | None = None) -> dict[str, Any]:
+    """The replay's results over its first `n` steps (all by default): energies, times, bits, EE, errors."""
+    f = r.flight
+    n = f.n_steps if n is None else int(n)
+    dt = f.dt_s
+    total = r.total_w[:n]
+    phase = f.phase[:n]
+    mission = phase == PHASES.index("mission")
+    landing = phase >= PHASES.index("return")
+    takeoff = phase == PHASES.index("takeoff")
+    bits = _user_bits(r.rate_bps[:n], r.scheduled[:n], dt)
+    best_bits = _user_bits(r.rate_bps[:n], r.best[:n], dt)
+    energy = float(np.sum(total)) * dt
+    e_mission = float(np.sum(total[mission])) * dt
+    steps_xy = np.linalg.norm(np.diff(f.position_m[:n, :2], axis=0), axis=1)
+    wp = r.mission.waypoints_local()
+    pos_m = f.position_m[:n][mission, :2]
+    # The mission leg each step flies: the one ending at the waypoint it flies to.
+    near_wp = np.clip(np.searchsorted(f.waypoint_seq, f.item_seq[:n][mission]) - 1, 0, max(len(wp) - 2, 0))
+    res: dict[str, Any] = {
+        "status": "complete" if n == f.n_steps else "interrupted",
+        "n_steps": n,
+        "dt_s": dt,
+        "flight_time_s": n * dt,
+        "mission_time_s": float(np.sum(mission)) * dt,
+        "takeoff_time_s": float(np.sum(takeoff)) * dt,
+        "takeoff_energy_j": float(np.sum(total[takeoff])) * dt,
+        "landing_time_s": float(np.sum(landing)) * dt,
+        "landing_energy_j": float(np.sum(total[landing])) * dt,
+        "energy_j": energy,
+        "energy_integration": "rectangle_left",
+        "mission_energy_j": e_mission,
+        "distance_m": float(np.sum(steps_xy)),
+        "mean_power_w": float(np.mean(total)) if n else 0.0,
+        "peak_power_w": float(np.max(total, initial=0.0)),
+        "user_bits": [float(b) for b in bits],
+        "min_user_bits": float(np.min(bits)),
+        "ee_flown_bits_per_joule": float(np.min(bits) / e_mission) if e_mission > 0 else 0.0,
+        "ee_whole_flight_bits_per_joule": float(np.min(bits) / energy) if energy > 0 else 0.0,
+        "ee_best_schedule_bits_per_joule": float(np.min(best_bits) / e_mission) if e_mission > 0 else 0.0,
+        "max_mission_path_error_m": float(np.max(_segment_distance(pos_m, wp, near_wp), initial=0.0))
+        if len(wp) > 1 else 0.0,
+        "accel_mps2": f.config.accel_mps2,
+        "accel_source": r.accel_source,
+        "rate_hz": f.config.rate_hz,
+    }
+    res["max_path_error_m"] = res["max_mission_path_error_m"]
+    if r.plan is not None:
+        res.update(_compare_with_plan(r, n, bits, e_mission, pos_m))
+    return res
+
+
+def _compare_with_plan(r: Replay, n: int, bits: np.ndarray, e_flown: float, pos_m: np.ndarray) -> dict[str, Any]:
+    """Planned vs flown over the mission phase, and the EE difference in four additive terms."""
+    plan, f, sc = r.plan, r.flight, r.scenario
+    dt = f.dt_s
+    mission = f.phase[:n] == PHASES.index("mission")
+    q = np.asarray(plan.positions_m, dtype=float)
+    slot = _plan_slot(f, plan)[:n][mission]
+    sched = r.scheduled[:n][mission]
+    # Bits with the plan's own positions (a slot communicates from q[n]) on the flown clock.
+    se_plan = np.log2(1.0 + channel_snr(sc, q[slot], altitude_m=plan.scenario.altitude_m))
+    bits_timing = _user_bits(sc.channel.bandwidth_hz * se_plan, sched, dt)
+    # Energies without acceleration, flown and planned.
+    v_f, a0 = f.velocity_mps[:n][mission], np.zeros((int(np.sum(mission)), 2))
+    e_f_still = (float(np.sum(propulsion_power(sc.airframe, v_f[:, :2], a0).total_w))
+                 + float(np.sum(r.climb_w[:n][mission]))) * dt
+    v_p = plan.velocities_mps
+    e_p_still = float(np.sum(propulsion_power(sc.airframe, v_p, np.zeros_like(v_p)).total_w)) * plan.dt_s
+    e_p = plan.energy_j
+    ee_p = plan.ee_bits_per_joule
+    b_t, b_f = float(np.min(bits_timing)), float(np.min(bits))
+    d_speed = e_f_still - e_p_still
+    d_accel = (e_flown - e_f_still) - (e_p - e_p_still)
+    ee_f = b_f / e_flown if e_flown > 0 else 0.0
+    terms = {
+        "timing": b_t / e_p - ee_p,
+        "path_error": (b_f - b_t) / e_p,
+        "speed_profile": b_f / (e_p + d_speed) - b_f / e_p,
+        "acceleration": ee_f - b_f / (e_p + d_speed),
+    }
+    tau = f.mission_time_s[:n][mission]
+    t_plan = np.arange(len(q)) * plan.dt_s
+    q_at = np.column_stack([np.interp(tau, t_plan, q[:, 0]), np.interp(tau, t_plan, q[:, 1])])
+    return {
+        "ee_planned_bits_per_joule": ee_p,
+        "planned_energy_j": e_p,
+        "planned_time_s": float(len(plan.schedule) * plan.dt_s),
+        "planned_user_bits": [float(b) for b in plan.user_bits],
+        "planned_min_user_bits": float(np.min(plan.user_bits)),
+        "ee_difference_bits_per_joule": ee_f - ee_p,
+        "ee_difference_terms": terms,
+        "energy_difference_j": {"speed_profile": d_speed, "acceleration": d_accel},
+        "max_path_error_m": float(np.max(_segment_distance(pos_m, q, slot), initial=0.0)),
+        "max_tracking_error_m": float(np.max(np.linalg.norm(pos_m - q_at, axis=1), initial=0.0)),
+    }

@@ -1,0 +1,49 @@
+"""The `sim` command line: replay and review, errors as one line."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+from mavlink_bridge import write_mission
+from sim.cli import main
+from test_sim_vehicle import make_mission
+
+
+def test_replay_json_then_review_with_plots(tmp_path, capsys):
+    mission = tmp_path / "m.waypoints"
+    write_mission(make_mission([(0, 0), (300, -100), (500, 400), (0, 0)], speeds=[None, 12, 12, 12], alt=100.0),
+                  mission, "waypoints")
+    log = tmp_path / "flight.mcap"
+    assert main(["replay", str(mission), "--mcap", str(log), "--rate", "10", "--json"]) == 0
+    res = json.loads(capsys.readouterr().out)
+    for key in ("ee_flown_bits_per_joule", "energy_j", "flight_time_s", "max_path_error_m"):
+        assert isinstance(res[key], float)
+    assert res["accel_mps2"] == 2.5 and res["status"] == "complete"
+    assert main(["review", str(log), "--plots", str(tmp_path / "plots"), "--json"]) == 0
+    s = json.loads(capsys.readouterr().out)
+    assert s["energy_j"] == res["energy_j"] or abs(s["energy_j"] / res["energy_j"] - 1) < 1e-12
+    assert s["ee_flown_bits_per_joule"] == res["ee_flown_bits_per_joule"] or \
+        abs(s["ee_flown_bits_per_joule"] / res["ee_flown_bits_per_joule"] - 1) < 1e-9
+    assert sorted(p.name for p in (tmp_path / "plots").iterdir()) == ["power.png", "snr.png", "track.png"]
+    assert main(["review", str(log)]) == 0
+    assert "worst-user bits" in capsys.readouterr().out
+
+
+def test_errors_are_one_line_and_exit_2(tmp_path):
+    for argv in (["replay", str(tmp_path / "missing.waypoints"), "--mcap", str(tmp_path / "f.mcap")],
+                 ["replay", str(tmp_path / "missing.waypoints"), "--mcap", str(tmp_path / "no" / "f.mcap")],
+                 ["review", str(tmp_path / "missing.mcap")]):
+        r = subprocess.run([sys.executable, "-m", "sim.cli", *argv], capture_output=True, text=True, timeout=60)
+        assert r.returncode == 2, r.stderr
+        line = r.stderr.strip()
+        assert "\n" not in line and line.split(":")[0].endswith("Error")
+    assert not (tmp_path / "f.mcap").exists()
+
+
+def test_review_refuses_a_file_that_is_not_a_finished_log(tmp_path):
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(b"\x89MCAP0\r\n not really")
+    r = subprocess.run([sys.executable, "-m", "sim.cli", "review", str(bad)], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and r.stderr.startswith("LogFileError: ")

@@ -1,0 +1,217 @@
+"""Replay and its flight log: schemas, timestamps, energy, the indexed reader, interruption, the paper's EE."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+from mavlink_bridge import export_mission, load_mission
+from planner.params import load_scenario
+from planner.plan import save_plan
+from planner.power import level_flight_power
+from sim import schemas as S
+from sim.log import Attachment, ReplayInterrupted, write_log
+from sim.replay import replay
+from test_sim_vehicle import make_mission
+
+ORIGIN_NS = 1_700_000_000_123_456_789
+
+
+@pytest.fixture(scope="module")
+def paper_files(tmp_path_factory):
+    """The paper's GPECM plan (solved once), its exported mission, both as files."""
+    from planner.optimiser import optimise
+
+    folder = tmp_path_factory.mktemp("paper")
+    plan = optimise(load_scenario())
+    save_plan(plan, folder / "plan.json")
+    export_mission(plan, folder / "paper.waypoints")
+    return plan, folder / "paper.waypoints", folder / "plan.json"
+
+
+@pytest.fixture(scope="module")
+def paper_log(paper_files, tmp_path_factory):
+    plan, mission_path, plan_path = paper_files
+    r = replay(load_mission(mission_path), plan)
+    out = tmp_path_factory.mktemp("log") / "flight.mcap"
+    res = write_log(r, out, ORIGIN_NS, Attachment(mission_path.name, "text/plain", mission_path.read_bytes()),
+                    Attachment(plan_path.name, "application/json", plan_path.read_bytes()))
+    return r, res, out
+
+
+def read_all(path):
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        meta = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
+        atts = {a.name: a.data for a in reader.iter_attachments()}
+        msgs = [(schema, channel, message) for schema, channel, message in reader.iter_messages(log_time_order=True)]
+        header = reader.get_header()
+    return header, summary, meta, atts, msgs
+
+
+def test_paper_replay_delivers_the_planned_ee_within_a_few_percent(paper_log):
+    r, res, _ = paper_log
+    planned, flown = res["ee_planned_bits_per_joule"], res["ee_flown_bits_per_joule"]
+    print(f"paper mission: EE planned {planned:.1f} bit/J, flown {flown:.1f} bit/J ({100 * (flown / planned - 1):+.2f} %)")
+    assert abs(flown / planned - 1) < 0.06
+    assert sum(res["ee_difference_terms"].values()) == pytest.approx(flown - planned, rel=1e-9)
+    assert res["max_path_error_m"] < 3.0  # export tolerance 1 m + corner cut within WPNAV_RADIUS 2 m
+    assert res["mission_time_s"] == pytest.approx(150.0, abs=6.0)
+
+
+def test_log_reads_back_with_the_indexed_reader(paper_log):
+    r, _, path = paper_log
+    header, summary, meta, _, msgs = read_all(path)
+    assert header.profile == S.PROFILE and header.library.startswith("uav-ee-planner sim ")
+    assert summary is not None and summary.chunk_indexes and summary.statistics.message_count == len(msgs)
+    counts = {summary.channels[c].topic: n for c, n in summary.statistics.channel_message_counts.items()}
+    for topic in S.PER_STEP_TOPICS:
+        assert counts[topic] == r.n_steps
+    assert counts[S.TOPIC_GROUND_USERS] == 1
+    assert meta[S.METADATA_RUN]["n_steps"] == str(r.n_steps) and meta[S.METADATA_RUN]["status"] == "complete"
+    for chunk in summary.chunk_indexes:
+        assert chunk.compression in ("zstd", "lz4", "")
+
+
+def test_every_message_validates_against_its_channel_schema(paper_log):
+    _, _, path = paper_log
+    _, summary, _, _, msgs = read_all(path)
+    schemas = {}
+    for schema in summary.schemas.values():
+        assert schema.encoding == S.SCHEMA_ENCODING
+        parsed = json.loads(schema.data)
+        assert parsed["title"] == schema.name
+        schemas[schema.id] = parsed
+        _check_schema_style(parsed)
+    for i, (schema, channel, message) in enumerate(msgs):
+        assert channel.message_encoding == S.MESSAGE_ENCODING
+        if i % 7 and channel.topic not in (S.TOPIC_GROUND_USERS, S.TOPIC_GROUND_USERS_MAP):
+            continue  # every 7th per-step message: the schema check is the slow part
+        S.check_instance(json.loads(message.data), schemas[schema.id], channel.topic)
+
+
+def _check_schema_style(node):
+    if isinstance(node, dict):
+        if "properties" in node or "required" in node:
+            assert node.get("type") == "object"
+        if "type" in node:
+            assert isinstance(node["type"], str) and node["type"] != "null"
+        for v in node.values():
+            _check_schema_style(v)
+    elif isinstance(node, list):
+        for v in node:
+            _check_schema_style(v)
+
+
+def test_timestamps_are_integer_ns_from_a_real_origin_and_match_the_embedded_stamp(paper_log):
+    r, _, path = paper_log
+    _, _, meta, _, msgs = read_all(path)
+    dt_ns = int(meta[S.METADATA_RUN]["dt_ns"])
+    assert int(meta[S.METADATA_RUN]["time_origin_unix_ns"]) == ORIGIN_NS
+    for _, channel, message in msgs[::11]:
+        assert message.log_time == message.publish_time
+        body = json.loads(message.data)
+        if "step" in body:
+            assert message.log_time == ORIGIN_NS + body["step"] * dt_ns
+        stamp = body.get("timestamp") or body["entities"][0]["timestamp"] if channel.topic == S.TOPIC_GROUND_USERS \
+            else body.get("timestamp")
+        if stamp is not None:
+            assert stamp["sec"] * 1_000_000_000 + stamp["nsec"] == message.log_time
+
+
+def test_energy_in_the_metadata_equals_the_integral_of_the_power_messages(paper_log):
+    _, res, path = paper_log
+    _, _, meta, _, msgs = read_all(path)
+    results = meta[S.METADATA_RESULTS]
+    dt = float(meta[S.METADATA_RUN]["dt_s"])
+    power = [json.loads(m.data) for _, c, m in msgs if c.topic == S.TOPIC_POWER]
+    assert results["energy_integration"] == "rectangle_left"
+    assert float(results["energy_j"]) == pytest.approx(sum(p["total_w"] for p in power) * dt, rel=1e-12)
+    for p in power[::50]:
+        assert sum(p["components"].values()) == p["total_w"]
+    for key in ("flight_time_s", "ee_flown_bits_per_joule", "ee_planned_bits_per_joule"):
+        assert key in results and all(isinstance(v, str) for v in results.values())
+
+
+def test_mission_and_plan_are_attached_byte_for_byte(paper_files, paper_log):
+    _, mission_path, plan_path = paper_files
+    _, _, meta, atts, _ = read_all(paper_log[2])
+    run = meta[S.METADATA_RUN]
+    assert atts[run["mission_attachment"]] == mission_path.read_bytes()
+    assert atts[run["planner_attachment"]] == plan_path.read_bytes()
+
+
+def test_straight_constant_speed_leg_logs_the_closed_form_power(tmp_path):
+    scenario = load_scenario()
+    af = scenario.airframe
+    speed = 12.0
+    r = replay(make_mission([(0, 0), (1500, 0)], speeds=[None, speed], alt=100.0), scenario=scenario,
+               accel_mps2=2.5)
+    v = np.linalg.norm(r.flight.velocity_mps[:, :2], axis=1)
+    cruise = (np.abs(v - speed) < 1e-12) & (np.linalg.norm(r.flight.acceleration_mps2, axis=1) == 0)
+    assert np.sum(cruise) > 1000
+    # GPECM in level flight: kappa = sqrt(1 + (rho S_FP v^2 / 2W)^2), the fuselage drag tilts the thrust.
+    kappa = np.sqrt(1 + (0.5 * af.air_density_kgpm3 * af.flat_plate_area_m2 * speed ** 2 / af.weight_n) ** 2)
+    b = speed ** 2 / (2 * af.hover_induced_velocity_mps ** 2)
+    closed = (af.blade_power_w * (1 + 3 * speed ** 2 / af.tip_speed_mps ** 2)
+              + af.induced_power_w * kappa * np.sqrt(np.sqrt(kappa ** 2 + b ** 2) - b)
+              + af.parasite_coefficient * speed ** 3)
+    assert r.total_w[cruise] == pytest.approx(np.full(np.sum(cruise), closed), rel=1e-12)
+    assert r.total_w[cruise] == pytest.approx(float(level_flight_power(af, speed)), rel=1e-3)  # Zeng's kappa = 1
+    assert np.all(r.climb_w[cruise] == 0)
+
+
+def test_climb_power_is_weight_times_climb_rate():
+    scenario = load_scenario()
+    r = replay(make_mission([(0, 0), (10, 0)], speeds=[None, 5], alt=50.0), scenario=scenario, accel_mps2=2.5)
+    climbing = r.flight.in_phase("takeoff") & (r.flight.velocity_mps[:, 2] > 0)
+    assert r.climb_w[climbing] == pytest.approx(scenario.airframe.weight_n * r.flight.velocity_mps[climbing, 2])
+    assert np.all(r.climb_w[r.flight.in_phase("landing")] == 0)
+
+
+def test_an_interrupted_replay_leaves_no_file_claiming_completeness(tmp_path):
+    r = replay(make_mission([(0, 0), (300, 0), (300, 300)], speeds=[None, 10, 10]), accel_mps2=2.5)
+    out = tmp_path / "flight.mcap"
+    seen = []
+
+    def interrupt(k, n):
+        seen.append(out.exists() or any(tmp_path.glob("flight.mcap")))  # nothing under the final name yet
+        if k >= 1000:
+            raise KeyboardInterrupt
+
+    with pytest.raises(ReplayInterrupted) as info:
+        write_log(r, out, ORIGIN_NS, progress=interrupt)
+    assert not any(seen)
+    assert info.value.steps == 1000 < r.n_steps
+    _, summary, meta, _, msgs = read_all(out)
+    assert summary is not None and summary.chunk_indexes  # finished and indexed
+    assert meta[S.METADATA_RUN]["status"] == "interrupted" and meta[S.METADATA_RESULTS]["status"] == "interrupted"
+    assert meta[S.METADATA_RUN]["n_steps"] == "1000"
+    power = [json.loads(m.data)["total_w"] for _, c, m in msgs if c.topic == S.TOPIC_POWER]
+    assert float(meta[S.METADATA_RESULTS]["energy_j"]) == pytest.approx(sum(power[:1000]) * r.flight.dt_s, rel=1e-12)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["flight.mcap"]  # no temporary left
+
+
+def test_a_failed_replay_leaves_no_file_at_all(tmp_path):
+    r = replay(make_mission([(0, 0), (100, 0)], speeds=[None, 10]), accel_mps2=2.5)
+
+    def fail(k, n):
+        raise RuntimeError("disk on fire")
+
+    with pytest.raises(RuntimeError):
+        write_log(r, tmp_path / "flight.mcap", ORIGIN_NS, progress=fail)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_without_a_plan_the_best_schedule_is_served():
+    r = replay(make_mission([(0, 0), (300, -100), (500, 400), (100, 700), (-300, 400), (0, 0)],
+                            speeds=[None, 15, 15, 15, 15, 15], alt=100.0), accel_mps2=2.5)
+    mission = r.flight.in_phase("mission")
+    assert np.all(r.scheduled == r.best)
+    assert set(np.unique(r.scheduled[mission])) == {0, 1, 2, 3}
+    assert np.all(r.scheduled[~mission] == -1)
+    assert "ee_planned_bits_per_joule" not in r.results

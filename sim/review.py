@@ -147,7 +147,9 @@ def make_plots(log: dict[str, Any], folder: str | Path) -> list[Path]:
     ax.set_xlabel("east (m)")
     ax.set_ylabel("north (m)")
     ax.set_title("Flown track, coloured by the user served")
-    ax.legend(loc="best", markerscale=4, fontsize=8)
+    legend = ax.legend(loc="best", fontsize=8)
+    for handle in legend.legend_handles:  # the track dots are tiny: show every key at one size
+        handle.set_sizes([30])
     paths.append(folder / "track.png")
     fig.savefig(paths[-1], dpi=120, bbox_inches="tight")
     plt.close(fig)

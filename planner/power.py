@@ -35,6 +35,17 @@ class PowerBreakdown:
     kappa: np.ndarray
 
 
+def horizontal_thrust_n(airframe: Airframe, velocity: np.ndarray, acceleration: np.ndarray) -> np.ndarray:
+    """Horizontal rotor thrust m a + (1/2) rho S_FP |v| v (paper, Sec. II force balance), N, shape (..., 2).
+
+    It accelerates the airframe and cancels the fuselage drag; the vertical thrust is W.
+    """
+    v = np.asarray(velocity, dtype=float)
+    a = np.asarray(acceleration, dtype=float)
+    drag = 0.5 * airframe.air_density_kgpm3 * airframe.flat_plate_area_m2
+    return airframe.mass_kg * a + drag * np.linalg.norm(v, axis=-1)[..., None] * v
+
+
 def thrust_to_weight(airframe: Airframe, velocity: np.ndarray, acceleration: np.ndarray,
                      model: str = "gpecm") -> np.ndarray:
     """kappa(a, v), paper eq. (4) with the m^2 erratum fixed.
@@ -52,7 +63,7 @@ def thrust_to_weight(airframe: Airframe, velocity: np.ndarray, acceleration: np.
     drag = 0.5 * airframe.air_density_kgpm3 * airframe.flat_plate_area_m2
     speed = np.linalg.norm(v, axis=-1)
     if model == "gpecm":
-        horizontal = np.linalg.norm(m * a + drag * speed[..., None] * v, axis=-1)
+        horizontal = np.linalg.norm(horizontal_thrust_n(airframe, v, a), axis=-1)
     elif model == "gpecm_bound":
         # a.v replaced by |a||v|: the thrust components add in magnitude.
         horizontal = m * np.linalg.norm(a, axis=-1) + drag * speed ** 2

@@ -3,6 +3,9 @@
     sim replay MISSION [--plan plan.json] [--scenario FILE] --mcap flight.mcap [--rate HZ] [--accel A]
                [--radius M] [--speed V] [--time-origin UNIX_NS] [--json]
     sim review flight.mcap [--plots DIR] [--json]
+    sim stream MISSION [--plan plan.json] [--scenario FILE] [--gcs udpout:127.0.0.1:14550] [--speedup X]
+               [--duration S] [--mcap FILE] [--signing-key FILE] [--allow-upload-in-flight]
+               [--wait-for-start] [--rate HZ] [--accel A] [--radius M] [--speed V]
 
 Errors the product raises on purpose print as one line ``ErrorType: message`` and exit 2; an
 interrupted replay (Ctrl-C or SIGTERM) finishes the log of the steps written, marked
@@ -119,6 +122,70 @@ def cmd_review(args) -> int:
     return 0
 
 
+def cmd_stream(args) -> int:
+    from mavlink_bridge.formats import load_mission
+    from mavlink_bridge.link import open_link, setup_signing
+    from planner.params import load_scenario
+    from planner.plan import load_plan
+    from sim.stream import COMPONENT_ID, SYSTEM_ID, FlightSettings, StreamVehicle, bind_towards
+    from sim.vehicle import VehicleConfig
+
+    out = Path(args.mcap) if args.mcap else None
+    if out is not None and (not out.parent.is_dir() or out.suffix.lower() != ".mcap"):
+        raise SimOptionError(f"--mcap: expected a .mcap file in an existing folder, got {args.mcap!r}")
+    cfg = VehicleConfig(rate_hz=args.rate, accept_radius_m=args.radius, default_speed_mps=args.speed).check()
+    mission_path = Path(args.mission)
+    try:
+        mission_bytes = mission_path.read_bytes()
+    except OSError as exc:
+        from mavlink_bridge.errors import MissionFileError
+        raise MissionFileError(f"mission file {mission_path}: cannot read ({exc.strerror})") from None
+    mission = load_mission(mission_path)
+    plan = plan_bytes = None
+    if args.plan:
+        plan = load_plan(args.plan)
+        plan_bytes = Path(args.plan).read_bytes()
+    scenario = load_scenario(args.scenario) if args.scenario else None
+    settings = FlightSettings(plan, scenario, cfg, args.accel)
+
+    def progress(text: str) -> None:
+        print(text, file=sys.stderr, flush=True)
+
+    conn = open_link(args.gcs, source_system=SYSTEM_ID, source_component=COMPONENT_ID)
+    try:
+        bind_towards(conn)
+        if args.signing_key:
+            setup_signing(conn, args.signing_key)
+        vehicle = StreamVehicle(conn, mission, settings=settings, speedup=args.speedup, duration_s=args.duration,
+                                wait_for_start=args.wait_for_start, allow_upload_in_flight=args.allow_upload_in_flight,
+                                mcap=out, mission_bytes=mission_bytes, mission_name=mission_path.name,
+                                plan_bytes=plan_bytes, plan_name=Path(args.plan).name if args.plan else "plan.json",
+                                progress=progress)
+        r = vehicle.flight
+        progress(f"vehicle {SYSTEM_ID}/{COMPONENT_ID} on {args.gcs}: {len(mission.items)} items, "
+                 f"{r.n_steps * r.flight.dt_s:.1f} s of flight at speedup {args.speedup:g}; "
+                 + ("waiting for arm and MISSION_START" if args.wait_for_start else "flying now"))
+        _interrupt_on_sigterm()
+        try:
+            rep = vehicle.run()
+        except KeyboardInterrupt:
+            rep = vehicle.report
+            code = 130
+        else:
+            code = 0
+    finally:
+        conn.close()
+    rows = [("status", rep.status), ("sim time", f"{rep.sim_time_s:.1f} s"),
+            ("steps shown", f"{rep.steps_shown} of the last flight ({rep.flights} flights)"),
+            ("uploads accepted", str(rep.uploads_accepted)), ("messages handled", str(rep.messages_handled))]
+    if rep.log is not None:
+        rows.append(("log", f"{rep.log['mcap']} ({rep.log['energy_j']:.0f} J, "
+                            f"EE {rep.log['ee_flown_bits_per_joule']:.1f} bit/J)"))
+    width = max(len(k) for k, _ in rows)
+    print("\n".join(f"{k:<{width}}  {v}" for k, v in rows), flush=True)
+    return code
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="sim", description="Kinematic replay of MAVLink missions into MCAP flight logs.")
     sub = p.add_subparsers(dest="command", required=True)
@@ -144,6 +211,29 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--plots", metavar="DIR", help="write track.png, power.png and snr.png here")
     v.add_argument("--json", action="store_true", help="print the summary as JSON")
     v.set_defaults(func=cmd_review)
+    s = sub.add_parser("stream", help="fly a mission in (scaled) real time as a MAVLink vehicle to a ground station")
+    s.add_argument("mission", help="mission file (.waypoints QGC WPL 110, or .plan)")
+    s.add_argument("--plan", help="the plan the mission was exported from: serve its schedule")
+    s.add_argument("--scenario", help="scenario TOML for users, airframe and link (default: the plan's, "
+                                      "else the paper's)")
+    s.add_argument("--gcs", default="udpout:127.0.0.1:14550", metavar="CONNECTION",
+                   help="pymavlink connection string to the ground station (default udpout:127.0.0.1:14550; "
+                        "udpin:127.0.0.1:PORT to wait for one; binds only to what it names)")
+    s.add_argument("--speedup", type=float, default=1.0, help="sim seconds per wall second (default 1)")
+    s.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="stop after S seconds of sim time (default: at the end of the flight)")
+    s.add_argument("--mcap", default=None, help="also write the flight as sim replay's MCAP log")
+    s.add_argument("--signing-key", default=None, metavar="FILE",
+                   help="MAVLink 2 signing key (32 bytes, 64 hex digits or base64): sign and accept only signed")
+    s.add_argument("--allow-upload-in-flight", action="store_true",
+                   help="accept mission uploads while flying (the new mission restarts from home)")
+    s.add_argument("--wait-for-start", action="store_true",
+                   help="wait on the ground for arm and MISSION_START (default: start the mission at once)")
+    s.add_argument("--rate", type=float, default=50.0, help="simulation rate, Hz (default: 50)")
+    s.add_argument("--accel", type=float, default=None, help="horizontal acceleration limit, m/s^2 (as sim replay)")
+    s.add_argument("--radius", type=float, default=2.0, help="waypoint acceptance radius, m (default 2)")
+    s.add_argument("--speed", type=float, default=10.0, help="speed before any DO_CHANGE_SPEED, m/s (default 10)")
+    s.set_defaults(func=cmd_stream)
     return p
 
 

@@ -265,8 +265,11 @@ def test_compressed_path_stays_in_the_tolerance_band(pieces, tol, amax):
 def test_arducopter_speeds_stay_in_its_range(pieces, tol):
     q = unicycle_path(pieces, vmax=20.0, amax=2.5)
     plan = plan_of(q, vmax=20.0, amax=2.5)
-    speeds = np.linalg.norm(plan.accelerations_mps2, axis=1)
-    if speeds.max() > 5.0:  # the final stop of a fast plan: a[N-1] = -v[N-1] / dt
+    accels = np.linalg.norm(plan.accelerations_mps2, axis=1)
+    limit = get_profile("arducopter").max_accel_mps2
+    # The final stop of a fast plan (a[N-1] = -v[N-1] / dt) can break the limit; a plan exactly at
+    # it (to rounding) passes: the exporter allows the same 1e-9 the plan constraints do.
+    if accels.max() > limit * (1 + 1e-9) + 1e-9:
         with pytest.raises(MissionLimitError, match="WPNAV_ACCEL"):
             plan_to_mission(plan, profile="arducopter", tolerance_m=tol)
         return

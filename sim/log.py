@@ -1,10 +1,25 @@
 """The flight log: a Replay written as MCAP that Foxglove opens (DESIGN.md, "Flight log (MCAP)").
 
-Lifecycle (mcap's Writer): start (profile "", library "uav-ee-planner sim <version>"), register
-the schemas and channels of sim.schemas.CHANNELS, attach the mission file and the plan byte for
-byte, the ground users once at the first step, one message per step on every per-step topic,
-the metadata records `uavsim.run` and `uavsim.results`, finish (summary and indexes). Chunks
-are zstd-compressed (lz4, then none, when the compressor is not installed).
+Lifecycle: start (profile ""), register the schemas and channels of sim.schemas.CHANNELS, attach
+the mission file and the plan byte for byte, the ground users once at the first step, one
+message per step on every per-step topic, the metadata records `uavsim.run` and
+`uavsim.results`, finish (summary and indexes). Chunks are zstd-compressed (lz4, then none, when
+the compressor is not installed).
+
+Writers (`write_log(..., writer=...)`): "foxglove", the default, foxglove-sdk's Rust MCAP writer
+(about 1.5 us a message), and "mcap", the plain `mcap` package's pure-Python Writer (about 9 us a
+message). Both write the same schemas, channels, messages (byte for byte), attachments,
+metadata, chunks and indexes. They differ in the header's library, which foxglove-sdk fixes to its
+own ("foxglove-sdk-python/<v> mcap-rust/<v>"; its Python API cannot set it) where "mcap" writes
+"uav-ee-planner sim <version>" as DESIGN.md asks; the product and its version are in the
+`uavsim.run` metadata (`sim_version`) either way, so the default takes the writer that makes a
+50 Hz replay of the paper mission three times faster. foxglove-sdk also numbers messages per
+channel from 1 instead of by step, and leaves out a channel that gets no message (a replay
+interrupted before its first step).
+
+Message text: JSON templates filled column by column; a float's text is the shortest that reads
+back as the same float, orjson's when it is installed (~10x faster than float.__repr__; it
+differs from json.dumps's only in exponents, 1e-7 for 1e-07), else float.__repr__'s.
 
 Time: log_time = publish_time = origin + k dt_ns, integer nanoseconds from a real UNIX-epoch
 origin; every message's `timestamp {sec, nsec}` is that same instant.
@@ -20,6 +35,7 @@ file under the requested name.
 
 from __future__ import annotations
 
+import itertools
 import json
 import os
 import tempfile
@@ -37,10 +53,18 @@ from sim import schemas as S
 from sim.replay import Replay, summarise
 from sim.vehicle import PHASES
 
+try:  # the text of many floats at once, ~10x faster than float.__repr__ (optional)
+    import orjson as _orjson
+except ImportError:  # pragma: no cover - depends on the environment
+    _orjson = None
+
 LIBRARY = f"uav-ee-planner sim {__version__}"
 _ENCODER = json.JSONEncoder(allow_nan=False, separators=(",", ":"))
 #: Steps between two calls of the progress callback.
 PROGRESS_EVERY = 500
+#: The writers write_log can use; DEFAULT_WRITER when none is named.
+WRITERS = ("mcap", "foxglove")
+DEFAULT_WRITER = "foxglove"
 
 
 class ReplayInterrupted(KeyboardInterrupt):
@@ -61,17 +85,112 @@ class Attachment:
     data: bytes
 
 
-def _compression() -> CompressionType:
+def _compression() -> str:
     try:
         import zstandard  # noqa: F401
-        return CompressionType.ZSTD
+        return "zstd"
     except ImportError:
         pass
     try:
         import lz4.frame  # noqa: F401
-        return CompressionType.LZ4
+        return "lz4"
     except ImportError:
-        return CompressionType.NONE
+        return ""
+
+
+#: log(data, log_time_ns): write one message on one channel.
+Log = Callable[[bytes, int], None]
+
+
+class _McapWriter:
+    """The plain `mcap` package's Writer."""
+
+    def __init__(self, path: str, compression: str, chunk_size: int | None = None):
+        self._stream = open(path, "wb")
+        kinds = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "": CompressionType.NONE}
+        self._w = Writer(self._stream, compression=kinds[compression],
+                         **({"chunk_size": chunk_size} if chunk_size else {}))
+        self._w.start(profile=S.PROFILE, library=LIBRARY)
+
+    def channel(self, topic: str, schema: dict) -> Log:
+        sid = self._w.register_schema(name=schema["title"], encoding=S.SCHEMA_ENCODING,
+                                      data=json.dumps(schema, allow_nan=False).encode())
+        cid = self._w.register_channel(topic=topic, message_encoding=S.MESSAGE_ENCODING, schema_id=sid)
+        add, sequence = self._w.add_message, itertools.count().__next__  # per-step channels: the step
+        return lambda data, t: add(cid, t, data, t, sequence())
+
+    def attach(self, att: Attachment, t: int) -> None:
+        self._w.add_attachment(create_time=t, log_time=t, name=att.name, media_type=att.media_type, data=att.data)
+
+    def metadata(self, name: str, record: dict[str, str]) -> None:
+        self._w.add_metadata(name, record)
+
+    def finish(self) -> None:
+        self._w.finish()
+        self._stream.close()
+
+    def abort(self) -> None:
+        self._stream.close()
+
+
+class _FoxgloveWriter:
+    """foxglove-sdk's MCAP writer (Rust): a Context of its own, one Channel per topic."""
+
+    def __init__(self, path: str, compression: str, chunk_size: int | None = None):
+        try:
+            import foxglove
+            from foxglove.mcap import MCAPCompression, MCAPWriteOptions
+        except ImportError:
+            raise OutputError("writer 'foxglove': the foxglove-sdk package is not installed") from None
+        self._fg = foxglove
+        kinds = {"zstd": MCAPCompression.Zstd, "lz4": MCAPCompression.Lz4, "": None}
+        # compression_threads=0: compress on this thread (the default starts one per CPU).
+        opts = MCAPWriteOptions(compression=kinds[compression], profile=S.PROFILE, compression_threads=0,
+                                **({"chunk_size": chunk_size} if chunk_size else {}))
+        self._ctx = foxglove.Context()
+        self._channels = []
+        self._w = foxglove.open_mcap(path, allow_overwrite=True, context=self._ctx, writer_options=opts)
+
+    def channel(self, topic: str, schema: dict) -> Log:
+        ch = self._fg.Channel(topic, message_encoding=S.MESSAGE_ENCODING, context=self._ctx,
+                              schema=self._fg.Schema(name=schema["title"], encoding=S.SCHEMA_ENCODING,
+                                                     data=json.dumps(schema, allow_nan=False).encode()))
+        self._channels.append(ch)
+        base = getattr(ch, "base", None)  # Channel.log(bytes) hands the bytes to base.log, one frame less
+        if base is not None and hasattr(base, "log"):
+            return base.log
+        log = ch.log
+        return lambda data, t: log(data, log_time=t)
+
+    def attach(self, att: Attachment, t: int) -> None:
+        self._w.attach(log_time=t, create_time=t, name=att.name, media_type=att.media_type, data=att.data)
+
+    def metadata(self, name: str, record: dict[str, str]) -> None:
+        self._w.write_metadata(name, record)
+
+    def finish(self) -> None:
+        self._w.close()
+        for ch in self._channels:
+            ch.close()
+
+    abort = finish  # the file is removed after
+
+
+def _open_writer(name: str, path: str, compression: str, chunk_size: int | None):
+    if name == "mcap":
+        return _McapWriter(path, compression, chunk_size)
+    if name == "foxglove":
+        return _FoxgloveWriter(path, compression, chunk_size)
+    raise OutputError(f"writer: expected one of {', '.join(WRITERS)}, got {name!r}")
+
+
+def _floats(a) -> list[bytes]:
+    """The JSON text (UTF-8) of every number of `a` (flattened, all finite): the shortest text that
+    reads back as the same float (orjson's; else float.__repr__'s, what json.dumps writes)."""
+    v = np.ascontiguousarray(a, dtype=float).ravel()
+    if _orjson is None or len(v) == 0:
+        return [repr(x).encode() for x in v.tolist()]
+    return _orjson.dumps(v, option=_orjson.OPT_SERIALIZE_NUMPY)[1:-1].split(b",")
 
 
 def _strings(d: dict) -> dict[str, str]:
@@ -135,52 +254,64 @@ def run_metadata(r: Replay, origin_ns: int, n_steps: int, mission: Attachment | 
 
 
 def write_log(r: Replay, path: str | Path, time_origin_ns: int, mission: Attachment | None = None,
-              plan: Attachment | None = None, progress: Callable[[int, int], None] | None = None) -> dict:
+              plan: Attachment | None = None, progress: Callable[[int, int], None] | None = None,
+              writer: str | None = None, compression: str | None = None, chunk_size: int | None = None,
+              status: str = "complete") -> dict:
     """Write the replay `r` to the MCAP file `path`; return the results written (uavsim.results).
 
     time_origin_ns: the UNIX time (ns) of step 0. mission, plan: the files to attach as read.
-    progress(k, n) is called every PROGRESS_EVERY steps. See the module docstring for what an
-    interruption leaves; raises OutputError when the folder cannot be written.
+    progress(k, n) is called every PROGRESS_EVERY steps. writer: one of WRITERS (default
+    DEFAULT_WRITER); compression: "zstd", "lz4" or "" (default: zstd, else lz4, else none);
+    chunk_size: the writer's target chunk size in bytes (default: the writer's, 1 MiB). See the
+    module docstring for what an interruption leaves; raises OutputError when the folder cannot
+    be written. status: what the metadata says of a replay written to its end ("stopped" for a
+    stream that ended before the mission did); an interrupted write always says "interrupted".
     """
     path = Path(path)
     if not isinstance(time_origin_ns, int) or time_origin_ns <= 0:
         raise OutputError(f"time origin: expected a positive integer of UNIX nanoseconds, got {time_origin_ns!r}")
+    writer = DEFAULT_WRITER if writer is None else writer
+    if writer not in WRITERS:
+        raise OutputError(f"writer: expected one of {', '.join(WRITERS)}, got {writer!r}")
+    compression = _compression() if compression is None else compression
+    if compression not in ("zstd", "lz4", ""):
+        raise OutputError(f"compression: expected zstd, lz4 or '' (none), got {compression!r}")
     try:
         fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part", dir=path.parent if str(path.parent) else ".")
+        os.close(fd)
     except OSError as exc:
         raise OutputError(f"{path}: cannot write ({exc.strerror})") from None
     done = 0
     interrupted = False
+    w = None
     try:
-        with os.fdopen(fd, "wb") as stream:
-            writer = Writer(stream, compression=_compression())
-            writer.start(profile=S.PROFILE, library=LIBRARY)
-            channels = {}
-            for topic, schema in S.CHANNELS.items():
-                sid = writer.register_schema(name=schema["title"], encoding=S.SCHEMA_ENCODING,
-                                             data=json.dumps(schema, allow_nan=False).encode())
-                channels[topic] = writer.register_channel(topic=topic, message_encoding=S.MESSAGE_ENCODING,
-                                                          schema_id=sid)
-            for att in (mission, plan):
-                if att is not None:
-                    writer.add_attachment(create_time=time_origin_ns, log_time=time_origin_ns, name=att.name,
-                                          media_type=att.media_type, data=att.data)
-            try:
-                done = _write_messages(writer, channels, r, time_origin_ns, progress)
-            except KeyboardInterrupt as exc:
-                interrupted = True
-                done = getattr(exc, "steps_done", 0)
-            status = "interrupted" if interrupted else "complete"
-            results = summarise(r, done)
-            results["status"] = status
-            writer.add_metadata(S.METADATA_RUN, run_metadata(r, time_origin_ns, done, mission, plan, status))
-            writer.add_metadata(S.METADATA_RESULTS, _strings(results))
-            writer.finish()
+        w = _open_writer(writer, tmp, compression, chunk_size)
+        channels = {topic: w.channel(topic, schema) for topic, schema in S.CHANNELS.items()}
+        for att in (mission, plan):
+            if att is not None:
+                w.attach(att, time_origin_ns)
+        try:
+            done = _write_messages(channels, r, time_origin_ns, progress)
+        except KeyboardInterrupt as exc:
+            interrupted = True
+            done = getattr(exc, "steps_done", 0)
+        status = "interrupted" if interrupted else status
+        results = summarise(r, done)
+        results["status"] = status
+        w.metadata(S.METADATA_RUN, run_metadata(r, time_origin_ns, done, mission, plan, status))
+        w.metadata(S.METADATA_RESULTS, _strings(results))
+        w.finish()
+        w = None
         umask = os.umask(0)
         os.umask(umask)
         os.chmod(tmp, 0o666 & ~umask)
         os.replace(tmp, path)
     except BaseException as exc:
+        if w is not None:
+            try:
+                w.abort()
+            except Exception:  # the file is removed anyway
+                pass
         if os.path.exists(tmp):
             os.unlink(tmp)
         if isinstance(exc, OSError):
@@ -191,7 +322,7 @@ def write_log(r: Replay, path: str | Path, time_origin_ns: int, mission: Attachm
     return results
 
 
-def _write_messages(writer: Writer, channels: dict[str, int], r: Replay, origin_ns: int,
+def _write_messages(channels: dict[str, Log], r: Replay, origin_ns: int,
                     progress: Callable[[int, int], None] | None) -> int:
     """One message per step on each per-step topic; returns the number of complete steps."""
     f = r.flight
@@ -204,62 +335,68 @@ def _write_messages(writer: Writer, channels: dict[str, int], r: Replay, origin_
         if not np.all(np.isfinite(arr)):
             raise ValueError(f"replay: non-finite {name} (a bug: the log never carries NaN)")
     lat, lon = local_to_geodetic(pos[:, 0], pos[:, 1], home)
-
-    def text(a) -> list[str]:  # float.__repr__, what json.dumps writes for a finite float
-        return list(map(repr, np.asarray(a, dtype=float).ravel().tolist()))
-
+    text = _floats
     la, lo, x, y, z, alt = text(lat), text(lon), text(pos[:, 0]), text(pos[:, 1]), text(pos[:, 2]), \
         text(home.alt_m + pos[:, 2])
     vx, vy, vz, ax, ay, az = (text(c) for c in (*vel.T, *acc.T))
     qz, qw = (text(q) for q in _yaw_quaternions(vel))
     seq = f.item_seq.tolist()
-    phase = [PHASES[i] for i in f.phase.tolist()]
+    phase = [PHASES[i].encode() for i in f.phase.tolist()]
     cmd = text(f.commanded_speed_mps)
     p = r.power
     blade, induced, parasite, climb, total, kappa = (text(c) for c in (p.blade_w, p.induced_w, p.parasite_w,
                                                                       r.climb_w, r.total_w, p.kappa))
     n_users = r.snr_db.shape[1]
-    snr, rate = text(r.snr_db), text(r.rate_bps)
+    user_cols = []
+    for i in range(n_users):
+        user_cols += [text(r.snr_db[:, i]), text(r.rate_bps[:, i])]
     sched, best = r.scheduled.tolist(), r.best.tolist()
-    # Messages are JSON written through templates: the same text json.dumps(..., separators=(",", ":"),
-    # allow_nan=False) gives (every number was checked finite above), at a fifth of the cost.
-    stamp_t = '{"timestamp":{"sec":%d,"nsec":%d},"step":%d,'
+    steps = range(n)
+    times = [origin_ns + k * dt_ns for k in steps]
+    sec, nsec = [t // 1_000_000_000 for t in times], [t % 1_000_000_000 for t in times]
+    # Messages are JSON written through templates: the same JSON as json.dumps(..., separators=(",", ":"),
+    # allow_nan=False) (every number was checked finite above; a float's text is the shortest that reads
+    # back as the same float), at a fraction of the cost. The templates are filled column-wise by
+    # map/zip, lazily, step by step as the loop below writes them.
+    stamp_t = b'{"timestamp":{"sec":%d,"nsec":%d},"step":%d,'
     fix_t = stamp_t + ('"frame_id":"%s","latitude":%%s,"longitude":%%s,"altitude":%%s,'
                        '"position_covariance":[0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0],"position_covariance_type":0}'
-                       % S.FRAME_UAV)
+                       % S.FRAME_UAV).encode()
     pose_t = stamp_t + ('"frame_id":"%s","pose":{"position":{"x":%%s,"y":%%s,"z":%%s},'
-                        '"orientation":{"x":0.0,"y":0.0,"z":%%s,"w":%%s}}}' % S.FRAME_MAP)
-    state_t = stamp_t + ('"mission_item_index":%d,"phase":"%s","commanded_speed_mps":%s,'
-                         '"position":{"latitude":%s,"longitude":%s,"altitude":%s,"x":%s,"y":%s},'
-                         '"velocity":{"x":%s,"y":%s,"z":%s},"acceleration":{"x":%s,"y":%s,"z":%s}}')
-    power_t = stamp_t + ('"total_w":%s,"components":{"blade_w":%s,"induced_w":%s,"parasite_w":%s,"climb_w":%s},'
-                         '"thrust_to_weight":%s}')
-    user_t = '{"id":%d,"snr_db":%s,"rate_bps":%s}'
-    links_t = stamp_t + '"users":[%s],"scheduled_user":%d,"best_user":%d}'
-    c_fix, c_pose, c_state, c_power, c_links = (channels[t] for t in S.PER_STEP_TOPICS)
-    add = writer.add_message
-    encode = _ENCODER.encode
+                        '"orientation":{"x":0.0,"y":0.0,"z":%%s,"w":%%s}}}' % S.FRAME_MAP).encode()
+    state_t = stamp_t + (b'"mission_item_index":%d,"phase":"%s","commanded_speed_mps":%s,'
+                         b'"position":{"latitude":%s,"longitude":%s,"altitude":%s,"x":%s,"y":%s},'
+                         b'"velocity":{"x":%s,"y":%s,"z":%s},"acceleration":{"x":%s,"y":%s,"z":%s}}')
+    power_t = stamp_t + (b'"total_w":%s,"components":{"blade_w":%s,"induced_w":%s,"parasite_w":%s,"climb_w":%s},'
+                         b'"thrust_to_weight":%s}')
+    users_t = ",".join('{"id":%d,"snr_db":%%s,"rate_bps":%%s}' % i for i in range(n_users))
+    links_t = stamp_t + ('"users":[' + users_t + '],"scheduled_user":%d,"best_user":%d}').encode()
+
+    def messages(template: bytes, *columns) -> map:
+        return map(template.__mod__, zip(sec, nsec, steps, *columns))
+
+    fix = messages(fix_t, la, lo, alt)
+    pose = messages(pose_t, x, y, z, qz, qw)
+    state = messages(state_t, seq, phase, cmd, la, lo, z, x, y, vx, vy, vz, ax, ay, az)
+    power = messages(power_t, total, blade, induced, parasite, climb, kappa)
+    links = messages(links_t, *user_cols, sched, best)
+    log_fix, log_pose, log_state, log_power, log_links = (channels[t] for t in S.PER_STEP_TOPICS)
     first = {"sec": origin_ns // 1_000_000_000, "nsec": origin_ns % 1_000_000_000}
     scene, geo = _ground_users(r, first)
-    add(channels[S.TOPIC_GROUND_USERS], origin_ns, encode(scene).encode(), origin_ns, 0)
-    add(channels[S.TOPIC_GROUND_USERS_MAP], origin_ns, encode(geo).encode(), origin_ns, 0)
+    channels[S.TOPIC_GROUND_USERS](_ENCODER.encode(scene).encode(), origin_ns)
+    channels[S.TOPIC_GROUND_USERS_MAP](_ENCODER.encode(geo).encode(), origin_ns)
     done = 0
+    every = PROGRESS_EVERY if progress is not None else 0
     try:
-        for k in range(n):
-            t = origin_ns + k * dt_ns
-            head = (t // 1_000_000_000, t % 1_000_000_000, k)
-            add(c_fix, t, (fix_t % (*head, la[k], lo[k], alt[k])).encode(), t, k)
-            add(c_pose, t, (pose_t % (*head, x[k], y[k], z[k], qz[k], qw[k])).encode(), t, k)
-            add(c_state, t, (state_t % (*head, seq[k], phase[k], cmd[k], la[k], lo[k], z[k], x[k], y[k],
-                                        vx[k], vy[k], vz[k], ax[k], ay[k], az[k])).encode(), t, k)
-            add(c_power, t, (power_t % (*head, total[k], blade[k], induced[k], parasite[k], climb[k],
-                                        kappa[k])).encode(), t, k)
-            j = k * n_users
-            users = ",".join([user_t % (i, snr[j + i], rate[j + i]) for i in range(n_users)])
-            add(c_links, t, (links_t % (*head, users, sched[k], best[k])).encode(), t, k)
+        for k, t, m_fix, m_pose, m_state, m_power, m_links in zip(steps, times, fix, pose, state, power, links):
+            log_fix(m_fix, t)
+            log_pose(m_pose, t)
+            log_state(m_state, t)
+            log_power(m_power, t)
+            log_links(m_links, t)
             done = k + 1
-            if progress is not None and k % PROGRESS_EVERY == PROGRESS_EVERY - 1:
-                progress(k + 1, n)
+            if every and done % every == 0:
+                progress(done, n)
     except KeyboardInterrupt as exc:
         exc.steps_done = done  # steps 0..done-1 are complete; the next may be partly written
         raise

@@ -536,8 +536,9 @@ class StreamVehicle:
             if self._progress is not None:
                 self._progress("no flight was flown: no log written")
             return None
+        status = "complete"
         if self._shown < r.n_steps:
-            r = truncate_replay(r, self._shown)
+            r, status = truncate_replay(r, self._shown), "stopped"  # the stream ended before the mission
         mission_bytes, mission_name, plan_bytes, plan_name = self._attachments
         if self._original and mission_bytes is not None:
             media = "application/json" if mission_name.lower().endswith(".plan") else "text/plain"
@@ -546,7 +547,7 @@ class StreamVehicle:
             mission_att = Attachment("uploaded.waypoints", "text/plain", format_waypoints(r.mission).encode())
         plan_att = (Attachment(plan_name, "application/json", plan_bytes)
                     if self._original and plan_bytes is not None else None)
-        results = write_log(r, self.mcap, self._flight_unix_ns, mission_att, plan_att)
+        results = write_log(r, self.mcap, self._flight_unix_ns, mission_att, plan_att, status=status)
         results["mcap"] = str(self.mcap)
         return results
 

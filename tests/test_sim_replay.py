@@ -66,7 +66,10 @@ def test_paper_replay_delivers_the_planned_ee_within_a_few_percent(paper_log):
 def test_log_reads_back_with_the_indexed_reader(paper_log):
     r, _, path = paper_log
     header, summary, meta, _, msgs = read_all(path)
-    assert header.profile == S.PROFILE and header.library.startswith("uav-ee-planner sim ")
+    # The default writer is foxglove-sdk, which names itself in the header; the product and
+    # version are in the run metadata (sim/log.py says why).
+    assert header.profile == S.PROFILE and header.library.startswith("foxglove-sdk-python/")
+    assert meta[S.METADATA_RUN]["sim_version"]
     assert summary is not None and summary.chunk_indexes and summary.statistics.message_count == len(msgs)
     counts = {summary.channels[c].topic: n for c, n in summary.statistics.channel_message_counts.items()}
     for topic in S.PER_STEP_TOPICS:
@@ -215,3 +218,101 @@ def test_without_a_plan_the_best_schedule_is_served():
     assert set(np.unique(r.scheduled[mission])) == {0, 1, 2, 3}
     assert np.all(r.scheduled[~mission] == -1)
     assert "ee_planned_bits_per_joule" not in r.results
+
+
+def _read_records(path):
+    """Everything a reader sees in a log, writer-independent: header, summary, metadata, attachments, messages."""
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        header, summary = reader.get_header(), reader.get_summary()
+        meta = [(m.name, dict(m.metadata)) for m in reader.iter_metadata()]
+        atts = [(a.name, a.media_type, a.log_time, a.create_time, a.data) for a in reader.iter_attachments()]
+        msgs = [(c.topic, c.message_encoding, s.name, s.encoding, s.data, m.log_time, m.publish_time, m.data)
+                for s, c, m in reader.iter_messages(log_time_order=True)]
+    return header, summary, meta, atts, msgs
+
+
+def test_float_text_reads_back_as_the_same_float_with_and_without_orjson(monkeypatch):
+    import sim.log as L
+
+    values = np.array([0.0, -0.0, 1.0, 0.1, 1e-7, 5e-324, 1e16, 1.7976931348623157e308, -123.456, 2 / 3])
+    fast = L._floats(values)
+    monkeypatch.setattr(L, "_orjson", None)
+    slow = L._floats(values)
+    assert slow == [repr(v).encode() for v in values.tolist()]  # what json.dumps writes
+    for text in (fast, slow):
+        back = [json.loads(t) for t in text]
+        assert back == values.tolist() and list(np.signbit(back)) == list(np.signbit(values))
+    assert L._floats(np.zeros(0)) == []
+
+
+def test_without_orjson_the_log_holds_the_same_messages(tmp_path, monkeypatch):
+    import sim.log as L
+
+    short = replay(make_mission([(0, 0), (200, 0), (200, 200)], speeds=[None, 10, 10]), accel_mps2=2.5)
+    write_log(short, tmp_path / "fast.mcap", ORIGIN_NS)
+    monkeypatch.setattr(L, "_orjson", None)
+    write_log(short, tmp_path / "slow.mcap", ORIGIN_NS)
+    fast, slow = _read_records(tmp_path / "fast.mcap")[4], _read_records(tmp_path / "slow.mcap")[4]
+    assert len(fast) == len(slow) == 5 * short.n_steps + 2
+    for a, b in zip(fast, slow):
+        assert a[:7] == b[:7] and json.loads(a[7]) == json.loads(b[7])
+
+
+def test_an_unknown_writer_or_compression_is_refused_and_leaves_nothing(tmp_path):
+    from planner.errors import OutputError
+
+    r = replay(make_mission([(0, 0), (100, 0)], speeds=[None, 10]), accel_mps2=2.5)
+    with pytest.raises(OutputError, match="writer"):
+        write_log(r, tmp_path / "flight.mcap", ORIGIN_NS, writer="rosbag")
+    with pytest.raises(OutputError, match="compression"):
+        write_log(r, tmp_path / "flight.mcap", ORIGIN_NS, compression="gzip")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_the_mcap_writer_writes_the_same_log_but_for_the_header_library(paper_files, paper_log, tmp_path):
+    _, mission_path, plan_path = paper_files
+    r, res, path = paper_log
+    out = tmp_path / "flight.mcap"
+    res_fx = write_log(r, out, ORIGIN_NS, Attachment(mission_path.name, "text/plain", mission_path.read_bytes()),
+                       Attachment(plan_path.name, "application/json", plan_path.read_bytes()), writer="mcap")
+    assert res_fx == res
+    h0, s0, meta0, atts0, msgs0 = _read_records(path)
+    h1, s1, meta1, atts1, msgs1 = _read_records(out)
+    assert h1.profile == S.PROFILE == h0.profile
+    assert h0.library.startswith("foxglove-sdk-python/")  # fixed by the SDK: not the product's name
+    assert h1.library.startswith("uav-ee-planner sim ")
+    assert meta1 == meta0 and atts1 == atts0 and msgs1 == msgs0  # byte for byte, in log-time order
+    assert s1.chunk_indexes and {c.compression for c in s1.chunk_indexes} == {c.compression for c in s0.chunk_indexes}
+    assert len(s1.attachment_indexes) == 2 and len(s1.metadata_indexes) == 2
+    assert s1.statistics.message_count == s0.statistics.message_count == len(msgs0)
+    assert sorted(c.topic for c in s1.channels.values()) == sorted(S.CHANNELS)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["flight.mcap"]
+
+
+def test_the_foxglove_writer_finishes_an_interrupted_replay_and_removes_a_failed_one(tmp_path):
+    r = replay(make_mission([(0, 0), (300, 0), (300, 300)], speeds=[None, 10, 10]), accel_mps2=2.5)
+    out = tmp_path / "flight.mcap"
+
+    def interrupt(k, n):
+        assert not out.exists()
+        if k >= 1000:
+            raise KeyboardInterrupt
+
+    with pytest.raises(ReplayInterrupted) as info:
+        write_log(r, out, ORIGIN_NS, progress=interrupt, writer="foxglove")
+    assert info.value.steps == 1000
+    _, summary, meta, _, msgs = read_all(out)
+    assert summary is not None and summary.chunk_indexes
+    assert meta[S.METADATA_RUN]["status"] == "interrupted" and meta[S.METADATA_RUN]["n_steps"] == "1000"
+    power = [json.loads(m.data)["total_w"] for _, c, m in msgs if c.topic == S.TOPIC_POWER]
+    assert len(power) == 1000
+    assert float(meta[S.METADATA_RESULTS]["energy_j"]) == pytest.approx(sum(power) * r.flight.dt_s, rel=1e-12)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["flight.mcap"]
+
+    def fail(k, n):
+        raise RuntimeError("disk on fire")
+
+    with pytest.raises(RuntimeError):
+        write_log(r, tmp_path / "other.mcap", ORIGIN_NS, progress=fail, writer="foxglove")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["flight.mcap"]

@@ -37,3 +37,4 @@ def test_sim_stream_to_a_listening_ground_station_then_stops_after_duration(tmp_
     assert "duration" in out
     rec = read_log(log)
     assert rec["n"] == 40 * 50 + 1  # steps 0..2000 shown at sim time 40 s, 50 Hz
+    assert rec["metadata"]["uavsim.run"]["status"] == "stopped"  # not the whole mission: never "complete"

@@ -341,6 +341,8 @@ class MissionServer:
 
     def _refuse_change(self, source: tuple[int, int], mission_type: int) -> bool:
         if self.flying and not self.allow_upload_while_flying:
+            # Say why before the ACK, which has no room for a reason; clients show the text.
+            self.mav.statustext_send(mavlink.MAV_SEVERITY_WARNING, b"Mission change refused while flying")
             self._ack(source, mavlink.MAV_MISSION_DENIED, mission_type)
             return True
         return False

@@ -62,6 +62,17 @@ def _interrupt_on_sigterm() -> None:
         pass
 
 
+def _warn_if_open_ended(mission, path: Path) -> None:
+    """A mission that ends without RTL or LAND is legal, but often a file cut short: say so."""
+    from pymavlink import mavutil
+
+    mav = mavutil.mavlink
+    ends = (mav.MAV_CMD_NAV_RETURN_TO_LAUNCH, mav.MAV_CMD_NAV_LAND)
+    if not any(item.command in ends for item in mission.items[1:]):
+        print(f"warning: {path.name} has no RETURN_TO_LAUNCH or LAND item ({len(mission.items)} items): "
+              "the flight ends hovering at its last waypoint; is the file complete?", file=sys.stderr)
+
+
 def cmd_replay(args) -> int:
     from mavlink_bridge.formats import load_mission
     from planner.params import load_scenario
@@ -86,6 +97,7 @@ def cmd_replay(args) -> int:
         from mavlink_bridge.errors import MissionFileError
         raise MissionFileError(f"mission file {mission_path}: cannot read ({exc.strerror})") from None
     mission = load_mission(mission_path)
+    _warn_if_open_ended(mission, mission_path)
     plan = plan_att = None
     if args.plan:
         plan = load_plan(args.plan)

@@ -47,3 +47,25 @@ def test_review_refuses_a_file_that_is_not_a_finished_log(tmp_path):
     bad.write_bytes(b"\x89MCAP0\r\n not really")
     r = subprocess.run([sys.executable, "-m", "sim.cli", "review", str(bad)], capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and r.stderr.startswith("LogFileError: ")
+
+
+
+def test_a_mission_without_return_or_land_is_flown_with_a_warning(tmp_path):
+    """A file cut at an item boundary still loads; the replay says it looks incomplete."""
+    import subprocess
+    import sys
+
+    full = tmp_path / "full.waypoints"
+    full.write_text("QGC WPL 110\n"
+                    "0\t1\t0\t16\t0\t0\t0\t0\t-35.363261\t149.16523\t584\t1\n"
+                    "1\t0\t3\t22\t0\t0\t0\t0\t-35.363261\t149.16523\t20\t1\n"
+                    "2\t0\t3\t16\t0\t0\t0\t0\t-35.362361\t149.16523\t20\t1\n"
+                    "3\t0\t3\t20\t0\t0\t0\t0\t0\t0\t0\t1\n")
+    cut = tmp_path / "cut.waypoints"
+    cut.write_text("".join(full.read_text().splitlines(keepends=True)[:4]))
+    runs = {}
+    for f in (full, cut):
+        runs[f.name] = subprocess.run([sys.executable, "-m", "sim.cli", "replay", str(f), "--mcap",
+                                       str(tmp_path / f"{f.stem}.mcap")], capture_output=True, text=True, timeout=120)
+    assert runs["full.waypoints"].returncode == 0 and "warning" not in runs["full.waypoints"].stderr
+    assert runs["cut.waypoints"].returncode == 0 and "no RETURN_TO_LAUNCH or LAND" in runs["cut.waypoints"].stderr

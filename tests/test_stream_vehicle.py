@@ -108,6 +108,7 @@ def test_upload_in_flight_is_refused_unless_allowed(square):
         with pytest.raises(MissionRejectedError) as exc:
             upload_mission(s.gcs, other, **FAST)
         assert exc.value.result == mavlink.MAV_MISSION_DENIED
+        assert "refused while flying" in str(exc.value)  # the vehicle's reason reaches the user
         assert mission_differences(square, download_mission(s.gcs, **FAST)) == []
     with Stream(square, speedup=2.0, allow_upload_in_flight=True) as s:
         upload_mission(s.gcs, other, **FAST)

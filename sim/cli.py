@@ -62,6 +62,20 @@ def _interrupt_on_sigterm() -> None:
         pass
 
 
+def _read_mission(path: Path):
+    """The mission file's bytes (attached to the log as read) and the mission they hold."""
+    from mavlink_bridge.errors import MissionFileError
+    from mavlink_bridge.formats import load_mission
+
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise MissionFileError(f"mission file {path}: cannot read ({exc.strerror})") from None
+    mission = load_mission(path)
+    _warn_if_open_ended(mission, path)
+    return data, mission
+
+
 def _warn_if_open_ended(mission, path: Path) -> None:
     """A mission that ends without RTL or LAND is legal, but often a file cut short: say so."""
     from pymavlink import mavutil
@@ -74,7 +88,6 @@ def _warn_if_open_ended(mission, path: Path) -> None:
 
 
 def cmd_replay(args) -> int:
-    from mavlink_bridge.formats import load_mission
     from planner.params import load_scenario
     from planner.plan import load_plan
     from sim.log import Attachment, write_log
@@ -91,13 +104,7 @@ def cmd_replay(args) -> int:
         raise SimOptionError(f"--time-origin: expected positive UNIX nanoseconds, got {origin!r}")
     cfg = VehicleConfig(rate_hz=args.rate, accept_radius_m=args.radius, default_speed_mps=args.speed).check()
     mission_path = Path(args.mission)
-    try:
-        mission_bytes = mission_path.read_bytes()
-    except OSError as exc:
-        from mavlink_bridge.errors import MissionFileError
-        raise MissionFileError(f"mission file {mission_path}: cannot read ({exc.strerror})") from None
-    mission = load_mission(mission_path)
-    _warn_if_open_ended(mission, mission_path)
+    mission_bytes, mission = _read_mission(mission_path)
     plan = plan_att = None
     if args.plan:
         plan = load_plan(args.plan)
@@ -135,7 +142,6 @@ def cmd_review(args) -> int:
 
 
 def cmd_stream(args) -> int:
-    from mavlink_bridge.formats import load_mission
     from mavlink_bridge.link import open_link, setup_signing
     from planner.params import load_scenario
     from planner.plan import load_plan
@@ -147,12 +153,7 @@ def cmd_stream(args) -> int:
         raise SimOptionError(f"--mcap: expected a .mcap file in an existing folder, got {args.mcap!r}")
     cfg = VehicleConfig(rate_hz=args.rate, accept_radius_m=args.radius, default_speed_mps=args.speed).check()
     mission_path = Path(args.mission)
-    try:
-        mission_bytes = mission_path.read_bytes()
-    except OSError as exc:
-        from mavlink_bridge.errors import MissionFileError
-        raise MissionFileError(f"mission file {mission_path}: cannot read ({exc.strerror})") from None
-    mission = load_mission(mission_path)
+    mission_bytes, mission = _read_mission(mission_path)
     plan = plan_bytes = None
     if args.plan:
         plan = load_plan(args.plan)

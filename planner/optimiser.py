@@ -67,6 +67,15 @@ class _Counter:
         self.solves = 0
 
 
+def _schedule(lp_solve, rates: np.ndarray, counter: _Counter) -> np.ndarray:
+    """The scheduling LP: one Clarabel call (its data update and solve), timed as such."""
+    t0 = time.perf_counter()
+    alpha, _ = lp_solve(rates)
+    counter.clarabel_seconds += time.perf_counter() - t0
+    counter.solves += 1
+    return alpha
+
+
 def _sca_step(problem: TrajectoryProblem, q: np.ndarray, alpha: np.ndarray, options: SolveOptions,
               counter: _Counter) -> np.ndarray:
     """One SCA linearisation around q: one Dinkelbach solve, or Dinkelbach to convergence."""
@@ -113,10 +122,7 @@ def optimise(scenario: Scenario, model: str = "gpecm", options: SolveOptions | N
     iteration = 0
     alpha = None
     for iteration in range(1, options.max_iterations + 1):
-        t_lp = time.perf_counter()
-        alpha, _ = lp_solve(rates_at(scenario, q))
-        counter.clarabel_seconds += time.perf_counter() - t_lp  # the LP is one Clarabel call
-        counter.solves += 1
+        alpha = _schedule(lp_solve, rates_at(scenario, q), counter)
         q = _sca_step(problem, q, alpha, options, counter)
         ee = _fair_rate(alpha, rates_at(scenario, q)) * scenario.channel.bandwidth_hz / problem.surrogate_power_w(q).sum()
         entry = {"iteration": iteration, "phase": "ao", "ee_surrogate_bits_per_joule": ee,
@@ -129,8 +135,7 @@ def optimise(scenario: Scenario, model: str = "gpecm", options: SolveOptions | N
             break
         ee_prev = ee
     # The LP once more at the final trajectory, then the binary decision.
-    alpha, _ = lp_solve(rates_at(scenario, q))
-    counter.solves += 1
+    alpha = _schedule(lp_solve, rates_at(scenario, q), counter)
     schedule = round_schedule(alpha)
     best_q, best_ee = q, _exact_ee(scenario, q, schedule)
     if options.polish:

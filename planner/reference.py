@@ -14,7 +14,7 @@ import cvxpy as cp
 import numpy as np
 
 from planner.errors import SolverError
-from planner.scheduling import solver_settings
+from planner.scheduling import clean_schedule, solver_settings
 from planner.trajectory import SPEED_MARGIN, StepResult, TrajectoryProblem
 
 
@@ -29,7 +29,7 @@ def schedule_lp_cvxpy(rates: np.ndarray, settings=None) -> tuple[np.ndarray, flo
     prob.solve(solver=cp.CLARABEL)
     if prob.status != "optimal":
         raise SolverError(f"scheduling LP (cvxpy): {prob.status}")
-    return np.clip(alpha.value, 0.0, 1.0), float(r.value * scale)
+    return clean_schedule(alpha.value, rates)
 
 
 class CvxpyTrajectoryProblem(TrajectoryProblem):

@@ -16,6 +16,12 @@ from planner.errors import SolverError
 
 _OK = {"Solved"}
 
+#: Schedule weights below this are zero to the LP's precision and are set to zero. An interior
+#: point method returns them as 1e-9 ... 1e-7 in slots where a user is not served; kept, they
+#: would put every slot into every user's rate cone of the trajectory step (four times the rows,
+#: and a pattern no sparser than full) for a contribution below the solver's tolerance.
+ALPHA_ZERO = 1e-6
+
 
 def solver_settings(**overrides) -> clarabel.DefaultSettings:
     """Clarabel settings shared by the planner's solves: quiet, default tolerances.
@@ -80,8 +86,7 @@ class ScheduleLP:
         sol = self._solver.solve()
         if str(sol.status) not in _OK:
             raise SolverError(f"scheduling LP: Clarabel status {sol.status} (N={self.n}, K={self.k})")
-        x = np.asarray(sol.x)
-        return np.clip(x[:-1].reshape(self.n, self.k), 0.0, 1.0), float(x[-1] * scale)
+        return clean_schedule(np.asarray(sol.x)[:-1].reshape(self.n, self.k), r)
 
 
 def schedule_lp(rates: np.ndarray, settings: clarabel.DefaultSettings | None = None) -> tuple[np.ndarray, float]:
@@ -91,6 +96,13 @@ def schedule_lp(rates: np.ndarray, settings: clarabel.DefaultSettings | None = N
     """
     r = np.asarray(rates, dtype=float)
     return ScheduleLP(*r.shape, settings=settings).solve(r)
+
+
+def clean_schedule(alpha: np.ndarray, rates: np.ndarray) -> tuple[np.ndarray, float]:
+    """alpha clipped to [0, 1] with weights below ALPHA_ZERO set to zero, and its max-min rate."""
+    a = np.clip(np.asarray(alpha, dtype=float), 0.0, 1.0)
+    a[a < ALPHA_ZERO] = 0.0
+    return a, float(np.min(np.sum(a * rates, axis=0)))
 
 
 def round_schedule(alpha: np.ndarray) -> np.ndarray:

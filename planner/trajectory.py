@@ -29,6 +29,7 @@ What differs from the paper's statement, and why:
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 
 import clarabel
@@ -61,7 +62,7 @@ class StepResult:
     objective: float  # Dinkelbach objective R - lambda E at the optimum (scaled): >= 0 up to tolerance
     rate: float  # R at the optimum, in units of rate_scale
     energy: float  # surrogate energy at the optimum, in hover-power slots
-    solve_seconds: float  # time inside Clarabel
+    solve_seconds: float  # time inside Clarabel: solver set-up (or data update) and solve
     iterations: int
     status: str
 
@@ -288,7 +289,9 @@ class TrajectoryProblem:
         bvec = np.concatenate([b, rb])
         c = lam * self._cobj
         c[self.iR] = -1.0
+        t0 = time.perf_counter()
         sol = self._solve(c, A, bvec, rate_cones, key)
+        inside = time.perf_counter() - t0  # set-up or update, and the solve: all of it Clarabel's
         status = str(sol.status)
         if status not in ("Solved", "AlmostSolved"):
             raise SolverError(f"trajectory SCA step: Clarabel status {status} (N={N}, model={self.model})")
@@ -297,7 +300,7 @@ class TrajectoryProblem:
         q[0] = q[N] = sc.start  # the equality rows hold to solver precision; make them exact
         rate = float(x[self.iR])
         energy = self.const_power + float(self._cobj @ x)
-        return StepResult(q, rate - lam * energy, rate, energy, float(sol.solve_time), int(sol.iterations), status)
+        return StepResult(q, rate - lam * energy, rate, energy, inside, int(sol.iterations), status)
 
     def _solve(self, c, A, b, rate_cones, key):
         """Solve, reusing the previous Clarabel solver when the sparsity pattern is the same.

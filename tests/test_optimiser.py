@@ -27,6 +27,17 @@ def test_scheduling_lp_matches_cvxpy(small):
     assert np.min(np.sum(a1 * r, axis=0)) == pytest.approx(r1, rel=1e-6)
 
 
+def test_scheduling_lp_returns_exact_zeros_for_unserved_slots(small):
+    """An interior-point LP leaves 1e-9 ... 1e-7 where a user is not served; those are zeroed."""
+    from planner.scheduling import ALPHA_ZERO
+
+    r = rates_at(small, hover_tour(small))
+    for alpha, rate in (schedule_lp(r), schedule_lp_cvxpy(r)):
+        assert not np.any((alpha > 0) & (alpha < ALPHA_ZERO))
+        assert np.count_nonzero(alpha) < alpha.size / 2  # most (slot, user) pairs are unserved
+        assert rate == pytest.approx(np.min(np.sum(alpha * r, axis=0)), rel=1e-12)
+
+
 def test_rounding_serves_each_slot_its_largest_share():
     alpha = np.array([[0.2, 0.8], [0.6, 0.4], [0.0, 0.0]])
     assert round_schedule(alpha).tolist() == [1, 0, -1]

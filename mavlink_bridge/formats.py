@@ -267,6 +267,8 @@ def load_mission(path: str | Path, fmt: str | None = None) -> Mission:
         text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
         raise MissionFileError(f"{path}: not found") from None
+    except OSError as exc:  # a directory, no permission
+        raise MissionFileError(f"{path}: cannot read ({exc.strerror or exc})") from None
     except UnicodeDecodeError as exc:
         raise MissionFileError(f"{path}: not UTF-8 text ({exc.reason})") from None
     if fmt is None and path.suffix.lower() not in _SUFFIXES:

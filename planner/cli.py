@@ -30,12 +30,9 @@ def _scenario(args) -> Scenario:
 
 def _parse_durations(text: str) -> list[float]:
     try:
-        values = [float(x) for x in text.split(",") if x.strip()]
+        return [float(x) for x in text.split(",")]  # an empty entry fails here too
     except ValueError:
         raise ScenarioError(f"--T: expected comma-separated seconds, got {text!r}") from None
-    if not values:
-        raise ScenarioError(f"--T: expected comma-separated seconds, got {text!r}")
-    return values
 
 
 def solve_plan(scenario: Scenario, model: str, quiet: bool = False):
@@ -77,8 +74,7 @@ def compare(scenario: Scenario, durations: list[float], quiet: bool = True) -> l
     from planner.metrics import smoothness
 
     rows = []
-    for t in durations:
-        sc = scenario.with_duration(t)
+    for t, sc in [(t, scenario.with_duration(t)) for t in durations]:  # every T checked before any solve
         for scheme in SCHEMES:
             plan = solve_plan(sc, scheme, quiet=quiet)
             s = plan.summary()
@@ -96,12 +92,11 @@ def cmd_compare(args) -> int:
         print(json.dumps(rows, indent=1, allow_nan=False))
         return 0
     print(f"{'T (s)':>6} {'scheme':8} {'EE (bit/J)':>11} {'energy (J)':>11} {'worst user (Mbit)':>18} "
-          f"{'mean P (W)':>10} {'mean |a|':>9} {'max |a|':>8} {'turns>90':>8}")
+          f"{'mean P (W)':>10} {'mean |a|':>9} {'max |a|':>8} {'end stop':>8} {'turns>90':>8}")
     for r in rows:
         print(f"{r['T_s']:6g} {r['scheme']:8} {r['ee_bits_per_joule']:11.1f} {r['energy_j']:11.0f} "
               f"{r['min_user_bits'] / 1e6:18.2f} {r['mean_power_w']:10.1f} {r['mean_accel_mps2']:9.2f} "
-              f"{r['max_accel_mps2']:8.1f} "
-              f"{r['sharp_turns']:8d}")
+              f"{r['max_accel_mps2']:8.1f} {r['final_stop_mps2']:8.1f} {r['sharp_turns']:8d}")
     return 0
 
 

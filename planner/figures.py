@@ -39,6 +39,7 @@ def make_figures(scenario: Scenario, out: Path, durations: list[float],
 
     from planner.optimiser import solve
 
+    sweep = [scenario.with_duration(t) for t in durations]  # every T checked before any solve
     out.mkdir(parents=True, exist_ok=True)
     progress(f"solving the three schemes at T = {scenario.duration_s:g} s")
     plans = {s: solve(scenario, s) for s in _STYLE}
@@ -65,9 +66,12 @@ def make_figures(scenario: Scenario, out: Path, durations: list[float],
                          "Instantaneous propulsion power", out / "fig3_power.png"))
 
     ee = {s: [] for s in _STYLE}
-    for t in durations:
-        progress(f"solving the three schemes at T = {t:g} s")
-        sc = scenario.with_duration(t)
+    for sc in sweep:
+        if sc == scenario:  # the figures' own T: already solved
+            for s in _STYLE:
+                ee[s].append(plans[s].ee_bits_per_joule)
+            continue
+        progress(f"solving the three schemes at T = {sc.duration_s:g} s")
         for s in _STYLE:
             ee[s].append(solve(sc, s).ee_bits_per_joule)
     fig, ax = plt.subplots(figsize=(6, 4))

@@ -263,6 +263,12 @@ def scenario_from_dict(data: dict[str, Any]) -> Scenario:
     return validate(scenario)
 
 
+#: Most slots a scenario may have: 5.5 hours at 1 s slots, beyond any multicopter's endurance.
+#: One SCA step at 20,000 slots took 11 s and 0.64 GB on a 2-core machine (minutes for a whole
+#: solve); without a cap a mistyped T runs the machine out of memory.
+MAX_SLOTS = 20_000
+
+
 def validate(s: Scenario) -> Scenario:
     """Check the relations between fields; raise ScenarioError naming the field and value."""
     for name in ("altitude_m", "duration_s", "slot_s", "max_speed_mps", "epsilon"):
@@ -275,6 +281,9 @@ def validate(s: Scenario) -> Scenario:
     if abs(ratio - round(ratio)) > 1e-9 * max(1.0, ratio) or round(ratio) < 3:
         raise ScenarioError(f"scenario.slot_s: {s.slot_s!r} must divide duration_s {s.duration_s!r} "
                             f"into at least 3 whole slots")
+    if round(ratio) > MAX_SLOTS:
+        raise ScenarioError(f"scenario.duration_s: {s.duration_s!r} s in slots of {s.slot_s!r} s is "
+                            f"{round(ratio)} slots, more than the {MAX_SLOTS} the planner takes")
     if s.epsilon >= 1:
         raise ScenarioError(f"scenario.epsilon: must be below 1, got {s.epsilon!r}")
     tour, _ = shortest_tour_m(s.start, s.users)
@@ -292,6 +301,10 @@ def load_scenario(path: str | Path | None = None) -> Scenario:
         data = tomllib.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise ScenarioError(f"scenario file {path}: not found") from None
+    except OSError as exc:  # a directory, no permission
+        raise ScenarioError(f"scenario file {path}: cannot read ({exc.strerror or exc})") from None
+    except UnicodeDecodeError as exc:
+        raise ScenarioError(f"scenario file {path}: not UTF-8 text ({exc.reason})") from None
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"scenario file {path}: not valid TOML ({exc})") from None
     try:

@@ -182,6 +182,10 @@ def load_plan(path: str | Path) -> Plan:
         data = json.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise PlanFileError(f"plan file {path}: not found") from None
+    except OSError as exc:  # a directory, no permission
+        raise PlanFileError(f"plan file {path}: cannot read ({exc.strerror or exc})") from None
+    except UnicodeDecodeError as exc:
+        raise PlanFileError(f"plan file {path}: not UTF-8 text ({exc.reason})") from None
     except json.JSONDecodeError as exc:
         raise PlanFileError(f"plan file {path}: not valid JSON ({exc})") from None
     return plan_from_dict(data, source=str(path.name))

@@ -52,3 +52,29 @@ def test_unwritable_output_is_one_line(tmp_path):
     r = subprocess.run([sys.executable, "-m", "planner.cli", "solve", "--T", "100", "--quiet",
                         "--out", str(tmp_path / "missing" / "plan.json")], capture_output=True, text=True, timeout=120)
     assert r.returncode == 2 and "--out" in r.stderr and r.stderr.count("\n") == 1
+
+
+def test_compare_checks_every_duration_before_solving(monkeypatch):
+    import planner.cli as cli
+    from planner.errors import ScenarioError
+    from planner.params import load_scenario
+
+    solved = []
+    monkeypatch.setattr(cli, "solve_plan", lambda sc, scheme, quiet=True: solved.append(sc.duration_s))
+    with pytest.raises(ScenarioError, match="duration_s"):
+        cli.compare(load_scenario(), [150.0, -1.0])
+    with pytest.raises(ScenarioError, match="--T"):
+        cli._parse_durations("150,,200")
+    assert solved == []
+
+
+def test_figures_are_drawn_and_a_bad_duration_stops_them_before_any_solve(small, tmp_path):
+    from planner.errors import ScenarioError
+    from planner.figures import make_figures
+
+    with pytest.raises(ScenarioError, match="duration_s"):
+        make_figures(small, tmp_path / "bad", [40.0, -3.0])
+    assert not (tmp_path / "bad").exists()
+    paths = make_figures(small, tmp_path / "figs", [40.0, 50.0])
+    assert [p.name for p in paths] == ["fig2_trajectories.png", "fig3_power.png", "fig4_ee_vs_T.png"]
+    assert all(p.read_bytes().startswith(b"\x89PNG") for p in paths)

@@ -100,6 +100,8 @@ def test_malformed_waypoints_are_refused_naming_file_and_line(tmp_path, text, wh
 def test_missing_file_is_a_mission_file_error(tmp_path):
     with pytest.raises(MissionFileError, match="not found"):
         load_mission(tmp_path / "nowhere.waypoints")
+    with pytest.raises(MissionFileError, match="cannot read"):
+        load_mission(tmp_path)  # a directory
 
 
 def test_comments_and_blank_lines_are_skipped_and_spaces_accepted(tmp_path):

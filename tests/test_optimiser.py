@@ -169,3 +169,26 @@ def test_reused_schedule_lp_matches_a_fresh_one(small):
     alpha, rate = lp.solve(second)
     assert rate == pytest.approx(schedule_lp(second)[1], rel=1e-7)
     assert np.min(np.sum(alpha * second, axis=0)) == pytest.approx(rate, rel=1e-6)
+
+
+def test_unreadable_plan_files_are_plan_file_errors(tmp_path):
+    from planner.errors import PlanFileError
+
+    with pytest.raises(PlanFileError, match="cannot read"):
+        load_plan(tmp_path)  # a directory
+    bad = tmp_path / "plan.json"
+    bad.write_bytes(b'{"version": "\xff"}')
+    with pytest.raises(PlanFileError, match="not UTF-8"):
+        load_plan(bad)
+
+
+def test_smoothness_keeps_the_final_stop_apart_and_counts_reversals():
+    from planner.metrics import smoothness
+
+    straight = np.stack([np.arange(11) * 10.0, np.zeros(11)], 1)  # 10 m/s for 10 slots, then stop
+    s = smoothness(straight, 1.0)
+    assert s["mean_accel_mps2"] == 0.0 and s["max_accel_mps2"] == 0.0
+    assert s["final_stop_mps2"] == pytest.approx(10.0) and s["sharp_turns"] == 0
+    zigzag = np.array([[0, 0], [10, 0], [0, 0], [10, 0], [0, 0]], dtype=float)
+    z = smoothness(zigzag, 1.0)
+    assert z["sharp_turns"] == 3 and z["max_accel_mps2"] == pytest.approx(20.0)

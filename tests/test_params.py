@@ -35,6 +35,7 @@ def test_stock_multicopter_scenario_loads():
     ("users_m = [[300.0, -100.0], [500.0, 400.0], [100.0, 700.0], [-300.0, 400.0]]", "users_m = [[300.0, -100.0]]", "users_m"),
     ("users_m = [[300.0, -100.0], [500.0, 400.0], [100.0, 700.0], [-300.0, 400.0]]", "users_m = [[300.0], [1.0, 2.0]]", "users_m[0]"),
     ("weight_n = 50.0", "weight_n = 0.0", "weight_n"),
+    ("duration_s = 150.0", "duration_s = 1.0e9", "duration_s"),  # more slots than MAX_SLOTS
 ])
 def test_bad_values_are_rejected_naming_the_field(tmp_path, old, new, field):
     assert old in BASE
@@ -47,3 +48,9 @@ def test_missing_file_and_bad_toml(tmp_path):
         load_scenario(tmp_path / "nope.toml")
     with pytest.raises(ScenarioError, match="TOML"):
         load_scenario(write(tmp_path, "[scenario\n"))
+    with pytest.raises(ScenarioError, match="cannot read"):
+        load_scenario(tmp_path)  # a directory
+    latin1 = tmp_path / "latin1.toml"
+    latin1.write_bytes(BASE.replace("# ", "# \xe9 ", 1).encode("latin-1"))
+    with pytest.raises(ScenarioError, match="not UTF-8"):
+        load_scenario(latin1)

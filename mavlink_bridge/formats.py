@@ -30,6 +30,7 @@ from pymavlink import mavutil
 from mavlink_bridge.errors import MissionFileError, MissionOptionError
 from mavlink_bridge.geodesy import Home
 from mavlink_bridge.mission import COMMAND_FRAME, HOME_FRAME, Mission, MissionItem
+from planner.files import decode_text, read_bytes
 from planner.plan import write_atomic
 
 mavlink = mavutil.mavlink
@@ -262,17 +263,16 @@ def load_mission(path: str | Path, fmt: str | None = None) -> Mission:
 
     Raises MissionFileError naming the file, the line or item, and the reason.
     """
+    return read_mission(path, fmt)[1]
+
+
+def read_mission(path: str | Path, fmt: str | None = None) -> tuple[bytes, Mission]:
+    """The mission file's bytes, as read (for attaching to a log), and the mission they hold."""
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise MissionFileError(f"{path}: not found") from None
-    except OSError as exc:  # a directory, no permission
-        raise MissionFileError(f"{path}: cannot read ({exc.strerror or exc})") from None
-    except UnicodeDecodeError as exc:
-        raise MissionFileError(f"{path}: not UTF-8 text ({exc.reason})") from None
+    raw = read_bytes(path, MissionFileError, str(path))
+    text = decode_text(raw, MissionFileError, str(path))
     if fmt is None and path.suffix.lower() not in _SUFFIXES:
         kind = "plan" if text.lstrip().startswith("{") else "waypoints"
     else:
         kind = mission_format(path, fmt)
-    return _parse_wpl(text, path.name) if kind == "waypoints" else _parse_plan(text, path.name)
+    return raw, (_parse_wpl(text, path.name) if kind == "waypoints" else _parse_plan(text, path.name))

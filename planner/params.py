@@ -21,6 +21,7 @@ except ModuleNotFoundError:  # pragma: no cover - Python 3.10
 import numpy as np
 
 from planner.errors import ScenarioError
+from planner.files import read_text
 
 #: The scenario used when none is given: the paper's (Section V).
 PAPER_SCENARIO = Path(__file__).resolve().parent.parent / "missions" / "paper.toml"
@@ -297,14 +298,9 @@ def validate(s: Scenario) -> Scenario:
 def load_scenario(path: str | Path | None = None) -> Scenario:
     """Load a scenario TOML file (the paper's when `path` is None)."""
     path = Path(path) if path is not None else PAPER_SCENARIO
+    text = read_text(path, ScenarioError, f"scenario file {path}")
     try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise ScenarioError(f"scenario file {path}: not found") from None
-    except OSError as exc:  # a directory, no permission
-        raise ScenarioError(f"scenario file {path}: cannot read ({exc.strerror or exc})") from None
-    except UnicodeDecodeError as exc:
-        raise ScenarioError(f"scenario file {path}: not UTF-8 text ({exc.reason})") from None
+        data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"scenario file {path}: not valid TOML ({exc})") from None
     try:

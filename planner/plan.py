@@ -30,6 +30,7 @@ import numpy as np
 
 from planner.channel import user_bits
 from planner.errors import OutputError, PlanFileError, ScenarioError
+from planner.files import decode_text, read_bytes
 from planner.params import Scenario, scenario_from_dict
 from planner.power import PowerBreakdown, slot_kinematics, slot_power
 
@@ -177,15 +178,16 @@ def plan_from_dict(data: dict[str, Any], source: str = "plan") -> Plan:
 
 
 def load_plan(path: str | Path) -> Plan:
+    return read_plan(path)[1]
+
+
+def read_plan(path: str | Path) -> tuple[bytes, Plan]:
+    """The plan file's bytes, as read (for attaching to a log), and the plan they hold."""
     path = Path(path)
+    label = f"plan file {path}"
+    raw = read_bytes(path, PlanFileError, label)
     try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise PlanFileError(f"plan file {path}: not found") from None
-    except OSError as exc:  # a directory, no permission
-        raise PlanFileError(f"plan file {path}: cannot read ({exc.strerror or exc})") from None
-    except UnicodeDecodeError as exc:
-        raise PlanFileError(f"plan file {path}: not UTF-8 text ({exc.reason})") from None
+        data = json.loads(decode_text(raw, PlanFileError, label))
     except json.JSONDecodeError as exc:
-        raise PlanFileError(f"plan file {path}: not valid JSON ({exc})") from None
-    return plan_from_dict(data, source=str(path.name))
+        raise PlanFileError(f"{label}: not valid JSON ({exc})") from None
+    return raw, plan_from_dict(data, source=str(path.name))

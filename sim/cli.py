@@ -64,14 +64,9 @@ def _interrupt_on_sigterm() -> None:
 
 def _read_mission(path: Path):
     """The mission file's bytes (attached to the log as read) and the mission they hold."""
-    from mavlink_bridge.errors import MissionFileError
-    from mavlink_bridge.formats import load_mission
+    from mavlink_bridge.formats import read_mission
 
-    try:
-        data = path.read_bytes()
-    except OSError as exc:
-        raise MissionFileError(f"mission file {path}: cannot read ({exc.strerror})") from None
-    mission = load_mission(path)
+    data, mission = read_mission(path)
     _warn_if_open_ended(mission, path)
     return data, mission
 
@@ -89,7 +84,7 @@ def _warn_if_open_ended(mission, path: Path) -> None:
 
 def cmd_replay(args) -> int:
     from planner.params import load_scenario
-    from planner.plan import load_plan
+    from planner.plan import read_plan
     from sim.log import Attachment, write_log
     from sim.replay import replay
     from sim.vehicle import VehicleConfig
@@ -107,8 +102,8 @@ def cmd_replay(args) -> int:
     mission_bytes, mission = _read_mission(mission_path)
     plan = plan_att = None
     if args.plan:
-        plan = load_plan(args.plan)
-        plan_att = Attachment(Path(args.plan).name, "application/json", Path(args.plan).read_bytes())
+        plan_bytes, plan = read_plan(args.plan)
+        plan_att = Attachment(Path(args.plan).name, "application/json", plan_bytes)
     scenario = load_scenario(args.scenario) if args.scenario else None
     media = "application/json" if mission_path.suffix.lower() == ".plan" else "text/plain"
     r = replay(mission, plan, scenario, config=cfg, accel_mps2=args.accel)
@@ -144,7 +139,7 @@ def cmd_review(args) -> int:
 def cmd_stream(args) -> int:
     from mavlink_bridge.link import open_link, setup_signing
     from planner.params import load_scenario
-    from planner.plan import load_plan
+    from planner.plan import read_plan
     from sim.stream import COMPONENT_ID, SYSTEM_ID, FlightSettings, StreamVehicle, bind_towards
     from sim.vehicle import VehicleConfig
 
@@ -156,8 +151,7 @@ def cmd_stream(args) -> int:
     mission_bytes, mission = _read_mission(mission_path)
     plan = plan_bytes = None
     if args.plan:
-        plan = load_plan(args.plan)
-        plan_bytes = Path(args.plan).read_bytes()
+        plan_bytes, plan = read_plan(args.plan)
     scenario = load_scenario(args.scenario) if args.scenario else None
     settings = FlightSettings(plan, scenario, cfg, args.accel)
 

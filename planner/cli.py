@@ -74,11 +74,12 @@ def compare(scenario: Scenario, durations: list[float], quiet: bool = True) -> l
     from planner.metrics import smoothness
 
     rows = []
-    for t, sc in [(t, scenario.with_duration(t)) for t in durations]:  # every T checked before any solve
+    sweep = [scenario.with_duration(t) for t in durations]  # every T checked before any solve
+    for sc in sweep:
         for scheme in SCHEMES:
             plan = solve_plan(sc, scheme, quiet=quiet)
             s = plan.summary()
-            rows.append({"T_s": t, "scheme": scheme, "ee_bits_per_joule": s["ee_bits_per_joule"],
+            rows.append({"T_s": sc.duration_s, "scheme": scheme, "ee_bits_per_joule": s["ee_bits_per_joule"],
                          "energy_j": s["energy_j"], "min_user_bits": s["min_user_bits"],
                          "mean_power_w": s["mean_power_w"], **smoothness(plan.positions_m, sc.slot_s),
                          "solve_seconds": s["solve_seconds"]})

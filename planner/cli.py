@@ -93,11 +93,11 @@ def cmd_compare(args) -> int:
         print(json.dumps(rows, indent=1, allow_nan=False))
         return 0
     print(f"{'T (s)':>6} {'scheme':8} {'EE (bit/J)':>11} {'energy (J)':>11} {'worst user (Mbit)':>18} "
-          f"{'mean P (W)':>10} {'mean |a|':>9} {'max |a|':>8} {'end stop':>8} {'turns>90':>8}")
+          f"{'mean P (W)':>10} {'mean |a|':>9} {'max |a|':>8} {'start':>6} {'end stop':>8} {'turns>90':>8}")
     for r in rows:
         print(f"{r['T_s']:6g} {r['scheme']:8} {r['ee_bits_per_joule']:11.1f} {r['energy_j']:11.0f} "
               f"{r['min_user_bits'] / 1e6:18.2f} {r['mean_power_w']:10.1f} {r['mean_accel_mps2']:9.2f} "
-              f"{r['max_accel_mps2']:8.1f} {r['final_stop_mps2']:8.1f} {r['sharp_turns']:8d}")
+              f"{r['max_accel_mps2']:8.1f} {r['start_mps2']:6.1f} {r['final_stop_mps2']:8.1f} {r['sharp_turns']:8d}")
     return 0
 
 

@@ -110,6 +110,7 @@ def slot_kinematics(positions: np.ndarray, dt: float) -> tuple[np.ndarray, np.nd
     v[n] = (q[n+1] - q[n]) / dt and a[n] = (q[n+2] + q[n] - 2 q[n+1]) / dt^2 (paper, Sec. III).
     a[N-1] needs q[N+1], which the paper leaves open: the UAV ends its mission at rest, so we
     take q[N+1] = q[N] (v[N] = 0) and a[N-1] = -v[N-1] / dt: the final stop is paid for.
+    The start from rest is charged by `charged_kinematics` / `slot_power`.
     """
     q = np.asarray(positions, dtype=float)
     v = np.diff(q, axis=0) / dt
@@ -117,7 +118,36 @@ def slot_kinematics(positions: np.ndarray, dt: float) -> tuple[np.ndarray, np.nd
     return v, a
 
 
-def slot_power(airframe: Airframe, positions: np.ndarray, dt: float, model: str = "gpecm") -> PowerBreakdown:
-    """Propulsion power of each slot of a trajectory q[0..N], W."""
+def charged_kinematics(positions: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Velocity and acceleration of the N + 1 charged slots n = -1, 0, .., N-1 from q[0..N].
+
+    The mission starts from a hover over q[0] and ends at rest at q[N], so the positions outside
+    0..N are the end points: q[-1] = q[0] and q[N+1] = q[N]. Slot -1 is that hover (v[-1] = 0)
+    with the acceleration that leaves it, a[-1] = (q[1] - q[0]) / dt^2 = v[0] / dt; slots
+    0..N-1 are `slot_kinematics`'. Returns arrays of shape (N + 1, 2), slot -1 first.
+    """
     v, a = slot_kinematics(positions, dt)
-    return propulsion_power(airframe, v, a, model)
+    v_start = np.zeros((1, v.shape[1]))
+    return np.vstack([v_start, v]), np.vstack([v[:1] / dt, a])
+
+
+def slot_power(airframe: Airframe, positions: np.ndarray, dt: float, model: str = "gpecm") -> PowerBreakdown:
+    """Propulsion power of each slot n = 0..N-1 of a trajectory q[0..N], W, start and stop paid for.
+
+    Every slot pays P(v[n], a[n]) (paper eq. (5)), the last one with the final stop
+    (q[N+1] = q[N]). The start from rest is paid as well: the hover before the mission
+    (slot -1 of `charged_kinematics`, v = 0, a = v[0] / dt) costs P(0, a[-1]), of which the
+    hover power P0 + Pi belongs to the take-off that ends there, and the rest, what leaving the
+    hover costs beyond hovering, is added to slot 0's induced (and total) power. So
+    dt * sum(total_w) = dt * (sum over n = -1..N-1 of P(v[n], a[n]) - (P0 + Pi)): the energy of
+    the mission's T from rest to rest. (At v = 0 only the induced term depends on a; under
+    Zeng's kappa = 1 the start costs nothing.) kappa is each slot's own.
+    """
+    v, a = charged_kinematics(positions, dt)
+    p = propulsion_power(airframe, v, a, model)
+    start = p.induced_w[0] - airframe.induced_power_w  # P(0, a[-1]) - (P0 + Pi): induced only
+    induced = p.induced_w[1:].copy()
+    induced[0] += start
+    total = p.total_w[1:].copy()
+    total[0] += start
+    return PowerBreakdown(total, p.blade_w[1:], induced, p.parasite_w[1:], p.kappa[1:])

@@ -36,16 +36,17 @@ class CvxpyTrajectoryProblem(TrajectoryProblem):
     """Same sub-problem, stated in cvxpy and compiled anew at every step."""
 
     def step(self, positions_m, alpha, lam, rate_scale) -> StepResult:
-        sc, N = self.scenario, self.N
+        sc, N, Ns = self.scenario, self.N, self.Ns
         lp = self.linearisation(positions_m)
-        x = cp.Variable((N + 1, 2))
-        L, M, S, R = cp.Variable(N), cp.Variable(N), cp.Variable(N), cp.Variable()
+        x = cp.Variable((N + 2, 2))  # q[-1..N], scaled: slots -1..N-1 are charged
+        L, M, S, R = cp.Variable(Ns), cp.Variable(Ns), cp.Variable(Ns), cp.Variable()
         u = x[1:] - x[:-1]  # v / Vmax
-        nxt = np.minimum(np.arange(N) + 2, N)  # q[N+1] = q[N]
+        nxt = np.minimum(np.arange(Ns) + 2, N + 1)  # q[N+1] = q[N]
         acc_g = self.ca * (x[nxt] - 2 * x[1:] + x[:-1])  # a / g
         u2 = cp.sum(cp.square(u), axis=1)
         start = sc.start / self.lq
-        cons = [x[0] == start, x[N] == start, cp.norm(u, 2, axis=1) <= 1 - SPEED_MARGIN, M >= 0, S >= 0]
+        cons = [x[0] == start, x[1] == start, x[N + 1] == start,  # q[-1] = q[0] = q[N] = start
+                cp.norm(u, 2, axis=1) <= 1 - SPEED_MARGIN, M >= 0, S >= 0]
         if sc.max_accel_mps2 is not None:
             cons.append(cp.norm(acc_g, 2, axis=1) <= sc.max_accel_mps2 / sc.airframe.gravity_mps2)
         if self.model == "gpecm":
@@ -62,7 +63,7 @@ class CvxpyTrajectoryProblem(TrajectoryProblem):
         for k, g in enumerate(sc.users):
             d_t = h2 + np.sum((q_t - g) ** 2, axis=1)
             slope = g0 / (np.log(2) * d_t * (d_t + g0))
-            d_new = h2 + self.lq ** 2 * cp.sum(cp.square(x[:N] - g / self.lq), axis=1)
+            d_new = h2 + self.lq ** 2 * cp.sum(cp.square(x[1:N + 1] - g / self.lq), axis=1)  # q[0..N-1]
             rate_lb = np.log2(1 + g0 / d_t) - cp.multiply(slope, d_new - d_t)
             cons.append(R <= cp.sum(cp.multiply(alpha[:, k], rate_lb)) / rate_scale)
         energy = (self.const_power + self.w_blade * cp.sum(u2) + self.w_ind * cp.sum(S)
@@ -75,7 +76,7 @@ class CvxpyTrajectoryProblem(TrajectoryProblem):
         wall = time.perf_counter() - t0
         if prob.status not in ("optimal", "optimal_inaccurate"):
             raise SolverError(f"trajectory SCA step (cvxpy): {prob.status}")
-        q = np.asarray(x.value) * self.lq
+        q = np.asarray(x.value)[1:] * self.lq
         q[0] = q[N] = sc.start
         stats = prob.solver_stats
         return StepResult(q, float(prob.value), float(R.value), float(energy.value),

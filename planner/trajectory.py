@@ -12,6 +12,13 @@ For a fixed (relaxed) schedule alpha and a linearisation point q^t, the step sol
 with mu = |a|/g + rho S_FP |v|^2 / (2 W) (the kappa upper bound with a.v = |a||v|).
 For Zeng's PECM (kappa = 1), (19a) becomes L = 1.
 
+The power is charged over the N + 1 slots n = -1..N-1 of `planner.power.charged_kinematics`:
+the mission leaves a hover over q[0] and stops at q[N] (q[-1] = q[0], q[N+1] = q[N]), so the
+acceleration from rest, a[-1] = v[0]/dt, is paid for (and limited by a_max) like the final
+stop; the hover power of slot -1 belongs to the take-off and is taken off the energy as a
+constant (`planner.power.slot_power`). The problem's positions are x[0..N+1] = q[-1..N], with
+x[0] = x[1] = x[N+1] = start.
+
 What differs from the paper's statement, and why:
 - The slack G_k[n] >= H^2 + |q[n] - g_k|^2 is substituted, not kept free: the rate bound
   decreases in G, so G is tight at the optimum, and a free G lets the solver stall in slots
@@ -39,7 +46,7 @@ import scipy.sparse as sp
 from planner.channel import spectral_efficiency
 from planner.errors import SolverError
 from planner.params import Scenario
-from planner.power import propulsion_power, slot_kinematics
+from planner.power import charged_kinematics, slot_power
 
 #: The speed constraint is tightened by this fraction so solver round-off never exceeds Vmax.
 SPEED_MARGIN = 1e-7
@@ -80,7 +87,8 @@ class TrajectoryProblem:
         self.scenario, self.model = scenario, model
         self.settings = settings
         af = scenario.airframe
-        self.N = n = scenario.n_slots
+        self.N = scenario.n_slots
+        self.Ns = n = self.N + 1  # charged slots -1..N-1 (see the module docstring)
         self.dt = scenario.slot_s
         self.vs = scenario.max_speed_mps  # speed scale
         self.lq = self.vs * self.dt  # position scale
@@ -92,8 +100,9 @@ class TrajectoryProblem:
         self.w_blade = af.blade_power_w * 3.0 * self.vs ** 2 / af.tip_speed_mps ** 2 / self.ph
         self.w_ind = af.induced_power_w / self.ph
         self.w_par = af.parasite_coefficient * self.vs ** 3 / self.ph
-        self.const_power = n * af.blade_power_w / self.ph
-        # Variable layout: x[0..N] (2 each), then A, B, L, M, S, Psi (N each), then R.
+        # Slot -1's hover (P0 + Pi, one unit) belongs to the take-off: only its excess is charged.
+        self.const_power = n * af.blade_power_w / self.ph - 1.0
+        # Variable layout: x[0..N+1] = q[-1..N] (2 each), then A, B, L, M, S, Psi, W (Ns each), then R.
         self.ix = lambda k, c: 2 * k + c
         base = 2 * (n + 1)
         self.iA, self.iB, self.iL, self.iM, self.iS, self.iP, self.iW = (base + j * n + np.arange(n) for j in range(7))
@@ -105,7 +114,8 @@ class TrajectoryProblem:
     # --- assembly helpers -------------------------------------------------------------------
     def _build_fixed(self) -> None:
         """The rows whose pattern never changes; value slots that change are recorded."""
-        n, N = np.arange(self.N), self.N
+        # Here N counts the charged slots (self.Ns) and x[N] is the last position, q[N].
+        n, N = np.arange(self.Ns), self.Ns
         sc = self.scenario
         start = sc.start / self.lq
         rows, cols, vals, b = [], [], [], []
@@ -121,11 +131,10 @@ class TrajectoryProblem:
             return off
 
         cones = []
-        # Equalities: x[0] = x[N] = start (s = b - A x = 0).
-        eq_r = np.arange(4)
-        block(eq_r, [self.ix(0, 0), self.ix(0, 1), self.ix(N, 0), self.ix(N, 1)], np.ones(4),
-              [start[0], start[1], start[0], start[1]])
-        cones.append(clarabel.ZeroConeT(4))
+        # Equalities: x[0] = x[1] = x[N] = start, i.e. q[-1] = q[0] = q[N] = start (s = b - A x = 0).
+        eq_c = [self.ix(j, c) for j in (0, 1, N) for c in (0, 1)]
+        block(np.arange(6), eq_c, np.ones(6), np.tile(start, 3))
+        cones.append(clarabel.ZeroConeT(6))
         # Linear inequalities (s = b - A x >= 0): B <= 1 - margin, A <= a_max/g, M >= 0, S >= 0.
         lin_r, lin_c, lin_v, lin_b = [n], [self.iB], [np.ones(N)], [np.full(N, (1 - SPEED_MARGIN) ** 2)]
         # A <= a_max/g; without a limit, A <= 2 ca + 1, which |v| <= Vmax already implies: it
@@ -139,7 +148,7 @@ class TrajectoryProblem:
         block(np.concatenate(lin_r), np.concatenate(lin_c), np.concatenate(lin_v), np.concatenate(lin_b))
         cones.append(clarabel.NonnegativeConeT(k))
 
-        # Scaled velocity u_n = x[n+1] - x[n]; second difference with x[N+1] = x[N].
+        # Scaled velocity u_n = x[n+1] - x[n]; second difference with x[N+1] = x[N] (q[N+1] = q[N]).
         def u_terms(c):  # (row-per-slot cols, vals) of u_n component c
             return (np.stack([self.ix(n + 1, c), self.ix(n, c)], 1), np.tile([1.0, -1.0], (N, 1)))
 
@@ -221,23 +230,24 @@ class TrajectoryProblem:
 
     # --- linearisation --------------------------------------------------------------------
     def linearisation(self, positions_m: np.ndarray) -> LinearisationPoint:
-        """Tight slack values at trajectory q^t (the SCA constraints hold with equality there)."""
+        """Tight slack values at trajectory q^t (the SCA constraints hold with equality there), slots -1..N-1."""
         af = self.scenario.airframe
-        v, a = slot_kinematics(positions_m, self.dt)
+        v, a = charged_kinematics(positions_m, self.dt)
         u = v / self.vs
         if self.model == "gpecm":
             mu = np.linalg.norm(a, axis=1) / af.gravity_mps2 + self.cd * np.sum(u ** 2, axis=1)
             L = np.sqrt(1.0 + mu ** 2)
         else:
-            L = np.ones(self.N)
+            L = np.ones(self.Ns)
         bb = 0.5 * self.r * np.sum(u ** 2, axis=1)
         M = L ** 2 / (np.hypot(L, bb) + bb)  # = sqrt(L^2 + b^2) - b without cancellation
         return LinearisationPoint(u, L, M, L * np.sqrt(M))
 
     def surrogate_power_w(self, positions_m: np.ndarray) -> np.ndarray:
-        """Power the SCA objective charges at its own linearisation point: kappa-bound power (Zeng: kappa=1)."""
-        v, a = slot_kinematics(positions_m, self.dt)
-        return propulsion_power(self.scenario.airframe, v, a, "gpecm_bound" if self.model == "gpecm" else "zeng").total_w
+        """Power the SCA objective charges at its own linearisation point, per slot 0..N-1 (the start in
+        slot 0, as `planner.power.slot_power`): kappa-bound power (Zeng: kappa = 1)."""
+        model = "gpecm_bound" if self.model == "gpecm" else "zeng"
+        return slot_power(self.scenario.airframe, positions_m, self.dt, model).total_w
 
     # --- one step -------------------------------------------------------------------------
     def step(self, positions_m: np.ndarray, alpha: np.ndarray, lam: float, rate_scale: float) -> StepResult:
@@ -249,7 +259,7 @@ class TrajectoryProblem:
         N, sc = self.N, self.scenario
         lp = self.linearisation(positions_m)
         vals, b = self._vals.copy(), self._b.copy()
-        n = np.arange(N)
+        n = np.arange(self.Ns)
         if self.model == "gpecm":
             # rows t+0, t+1 carry -2 L^t * L; constant -L^t^2 goes to b (s = b - A x).
             t0 = self._t_rows
@@ -296,7 +306,7 @@ class TrajectoryProblem:
         if status not in ("Solved", "AlmostSolved"):
             raise SolverError(f"trajectory SCA step: Clarabel status {status} (N={N}, model={self.model})")
         x = np.asarray(sol.x)
-        q = x[: 2 * (N + 1)].reshape(N + 1, 2) * self.lq
+        q = x[2: 2 * (N + 2)].reshape(N + 1, 2) * self.lq  # x[1..N+1] = q[0..N]
         q[0] = q[N] = sc.start  # the equality rows hold to solver precision; make them exact
         rate = float(x[self.iR])
         energy = self.const_power + float(self._cobj @ x)
@@ -332,7 +342,7 @@ class TrajectoryProblem:
 
     def _set_u_rows(self, vals, rows, cx, cy, sign):
         """Entries of u_x and u_y (x[n+1] - x[n]) in `rows`, scaled by cx, cy and sign."""
-        n = np.arange(self.N)
+        n = np.arange(self.Ns)
         for comp, coef in ((0, cx), (1, cy)):
             self._set_rows(vals, rows, self.ix(n + 1, comp), sign * coef)
             self._set_rows(vals, rows, self.ix(n, comp), -sign * coef)
@@ -362,7 +372,7 @@ class TrajectoryProblem:
             # s = [ck - R + 1; ck - R - 1; 2 sqrt(w)(x - g) ...] ; A = -(coefficients).
             sw = 2.0 * np.sqrt(wts[sel])
             r_idx = np.concatenate([[0, 1], 2 + 2 * np.arange(m), 3 + 2 * np.arange(m)]) + row
-            c_idx = np.concatenate([[self.iR, self.iR], self.ix(sel, 0), self.ix(sel, 1)])
+            c_idx = np.concatenate([[self.iR, self.iR], self.ix(sel + 1, 0), self.ix(sel + 1, 1)])  # q[n] is x[n+1]
             v_idx = np.concatenate([[1.0, 1.0], -sw, -sw])
             b_idx = np.concatenate([[ck + 1.0, ck - 1.0], -sw * g[0], -sw * g[1]])
             b_full = np.zeros(2 + 2 * m)

@@ -64,8 +64,8 @@ def test_sca_constraints_are_tight_at_the_linearisation_point(small):
     bb = 0.5 * p.r * np.sum(lp.u ** 2, axis=1)
     assert np.allclose(lp.M * (lp.M + 2 * bb), lp.L ** 2)
     # The induced part of the surrogate at its own point is the kappa-bound induced power.
-    from planner.power import slot_kinematics
-    v, acc = slot_kinematics(q, small.slot_s)
+    from planner.power import charged_kinematics
+    v, acc = charged_kinematics(q, small.slot_s)  # slots -1..N-1: the start from rest is charged
     ind = propulsion_power(small.airframe, v, acc, "gpecm_bound").induced_w
     assert np.allclose(small.airframe.induced_power_w * lp.S, ind)
 
@@ -86,6 +86,8 @@ def check_feasible(plan):
     assert np.array_equal(q[0], sc.start) and np.array_equal(q[-1], sc.start)
     if sc.max_accel_mps2 is not None:
         assert np.all(np.linalg.norm(plan.accelerations_mps2, axis=1) <= sc.max_accel_mps2 * (1 + 1e-5))
+        # The start from the hover over q[0] (q[-1] = q[0]) is limited too.
+        assert np.linalg.norm(q[1] - q[0]) / sc.slot_s ** 2 <= sc.max_accel_mps2 * (1 + 1e-5)
 
 
 def test_trajectory_meets_speed_and_return_constraints(small_plan):
@@ -111,10 +113,16 @@ def test_reported_ee_equals_recomputation_from_plan_file(small_plan, tmp_path):
     sc = small_plan.scenario
     q, sched = np.array(data["positions_m"]), np.array(data["schedule"])
     assert q.shape == (sc.n_slots + 1, 2) and len(sched) == sc.n_slots
-    # Independent recomputation: finite differences, exact GPECM, free-space rates.
-    v = np.diff(q, axis=0) / data["dt_s"]
-    acc = np.diff(np.vstack([v, [[0.0, 0.0]]]), axis=0) / data["dt_s"]
-    energy = propulsion_power(sc.airframe, v, acc, "gpecm").total_w.sum() * data["dt_s"]
+    # Independent recomputation: finite differences over q[-1..N+1] with q[-1] = q[0] and
+    # q[N+1] = q[N] (the start from a hover and the final stop), exact GPECM over the charged
+    # slots -1..N-1, minus the hover of slot -1, which belongs to the take-off; free-space rates.
+    dt = data["dt_s"]
+    padded = np.vstack([q[:1], q, q[-1:]])
+    v = np.diff(padded, axis=0) / dt  # v[-1] = 0, v[0..N-1], v[N] = 0
+    acc = np.diff(v, axis=0) / dt  # a[-1..N-1]
+    charged = propulsion_power(sc.airframe, v[:-1], acc, "gpecm").total_w
+    assert v[0] @ v[0] == 0 and len(charged) == sc.n_slots + 1
+    energy = (charged.sum() - sc.airframe.hover_power_w) * dt
     se = spectral_efficiency(sc, q[:-1])
     bits = [sc.channel.bandwidth_hz * data["dt_s"] * se[sched == k, k].sum() for k in range(len(sc.users_m))]
     assert data["summary"]["energy_j"] == pytest.approx(energy, rel=1e-9)
@@ -136,12 +144,20 @@ def test_zeng_and_heuristic_run_through_the_same_evaluation(small):
         assert plan.summary()["ee_bits_per_joule"] == pytest.approx(plan.ee_bits_per_joule)
 
 
-def test_paper_scenario_reaches_the_reference_ee(paper):
-    """The full paper solve (T = 150 s): at least 2,090 bit/J under the exact GPECM."""
+def test_paper_scenario_beats_the_papers_algorithm_under_the_same_accounting(paper):
+    """The full paper solve (T = 150 s), start and stop charged: above the paper's algorithm as written.
+
+    The paper's algorithm is the AO loop rounded at convergence, without the polish; measured
+    2082.5 bit/J against the product's 2092.1 (README, "Reproduction"). Before the start from
+    rest was charged these were 2098.1 and 2122.6, against about 2,095 from an independent
+    implementation of the paper.
+    """
     plan = optimise(paper, "gpecm")
     check_feasible(plan)
     assert plan.converged
-    assert plan.ee_bits_per_joule >= 2090.0
+    papers = optimise(paper, "gpecm", SolveOptions(polish=False))
+    assert plan.ee_bits_per_joule > papers.ee_bits_per_joule
+    assert plan.ee_bits_per_joule >= 2085.0
 
 
 def test_reused_solver_gives_the_same_step_as_a_fresh_one(small):
@@ -182,13 +198,14 @@ def test_unreadable_plan_files_are_plan_file_errors(tmp_path):
         load_plan(bad)
 
 
-def test_smoothness_keeps_the_final_stop_apart_and_counts_reversals():
+def test_smoothness_keeps_the_start_and_final_stop_apart_and_counts_reversals():
     from planner.metrics import smoothness
 
     straight = np.stack([np.arange(11) * 10.0, np.zeros(11)], 1)  # 10 m/s for 10 slots, then stop
     s = smoothness(straight, 1.0)
     assert s["mean_accel_mps2"] == 0.0 and s["max_accel_mps2"] == 0.0
     assert s["final_stop_mps2"] == pytest.approx(10.0) and s["sharp_turns"] == 0
+    assert s["start_mps2"] == pytest.approx(10.0)  # from the hover to 10 m/s in one slot
     zigzag = np.array([[0, 0], [10, 0], [0, 0], [10, 0], [0, 0]], dtype=float)
     z = smoothness(zigzag, 1.0)
     assert z["sharp_turns"] == 3 and z["max_accel_mps2"] == pytest.approx(20.0)

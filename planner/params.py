@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -20,11 +21,13 @@ except ModuleNotFoundError:  # pragma: no cover - Python 3.10
 
 import numpy as np
 
-from planner.errors import ScenarioError
+from planner.errors import ScenarioError, ScenarioWarning
 from planner.files import read_text
 
-#: The scenario used when none is given: the paper's (Section V).
-PAPER_SCENARIO = Path(__file__).resolve().parent.parent / "missions" / "paper.toml"
+#: The scenario used when none is given: the paper's (Section V), a built-in one.
+DEFAULT_SCENARIO = "paper"
+#: The package whose ``NAME.toml`` files are the built-in scenarios (the repository's missions/).
+SCENARIO_PACKAGE = "planner.missions"
 
 
 @dataclass(frozen=True)
@@ -287,23 +290,96 @@ def validate(s: Scenario) -> Scenario:
                             f"{round(ratio)} slots, more than the {MAX_SLOTS} the planner takes")
     if s.epsilon >= 1:
         raise ScenarioError(f"scenario.epsilon: must be below 1, got {s.epsilon!r}")
-    tour, _ = shortest_tour_m(s.start, s.users)
-    reach = s.max_speed_mps * s.duration_s
-    if reach < tour:
-        raise ScenarioError(f"scenario.duration_s: {s.duration_s!r} s at max_speed_mps {s.max_speed_mps!r} "
-                            f"covers {reach:.0f} m, shorter than the {tour:.0f} m tour to every user and back")
+    _warn_if_unreachable(s)
     return s
 
 
-def load_scenario(path: str | Path | None = None) -> Scenario:
-    """Load a scenario TOML file (the paper's when `path` is None)."""
-    path = Path(path) if path is not None else PAPER_SCENARIO
-    text = read_text(path, ScenarioError, f"scenario file {path}")
+def shortest_reaching_duration_s(s: Scenario) -> float:
+    """The shortest T (s) in which the UAV can fly over every user and back, at rest at both ends.
+
+    The shortest tour at max_speed_mps; with an acceleration limit, plus the speed-up from the
+    hover and the final stop (Vmax / a_max in all). A lower bound: corners at the users are
+    flown at full speed.
+    """
+    tour, _ = shortest_tour_m(s.start, s.users)
+    extra = s.max_speed_mps / s.max_accel_mps2 if s.max_accel_mps2 else 0.0
+    return tour / s.max_speed_mps + extra
+
+
+def _warn_if_unreachable(s: Scenario) -> None:
+    """Warn (ScenarioWarning) when T is too short to fly over every user.
+
+    Nothing is refused for it: users are served from afar, and hovering over the start is
+    always a feasible trajectory, so every scenario that passes the field checks is solvable.
+    """
+    need = shortest_reaching_duration_s(s)
+    if s.duration_s < need:
+        warnings.warn(ScenarioWarning(
+            f"scenario.duration_s: {s.duration_s:g} s is too short to fly over every user and back at "
+            f"max_speed_mps {s.max_speed_mps:g}"
+            + (f" and max_accel_mps2 {s.max_accel_mps2:g}" if s.max_accel_mps2 else "")
+            + f"; the plan serves some users from afar (T >= {math.ceil(need):g} s reaches every user)"),
+            stacklevel=3)
+
+
+def builtin_scenarios() -> list[str]:
+    """Names of the built-in scenarios (the installed ``missions/*.toml``), sorted."""
+    from importlib.resources import files
+
+    return sorted(p.name[:-5] for p in files(SCENARIO_PACKAGE).iterdir() if p.name.endswith(".toml"))
+
+
+def builtin_scenario_text(name: str) -> str:
+    """The TOML text of the built-in scenario `name`; ScenarioError naming the known ones otherwise."""
+    from importlib.resources import files
+
+    if name not in builtin_scenarios():
+        raise ScenarioError(f"scenario {name!r}: no such built-in scenario (built-in: {', '.join(builtin_scenarios())})")
+    return (files(SCENARIO_PACKAGE) / f"{name}.toml").read_text(encoding="utf-8")
+
+
+def _is_name(source: str) -> bool:
+    """A bare word (no folder, no suffix) names a built-in scenario; anything else is a file."""
+    return bool(source) and not any(c in source for c in "/\\.")
+
+
+@dataclass(frozen=True)
+class ScenarioSource:
+    """A scenario as read: its name (the built-in's ``NAME.toml`` or the file's name), the bytes
+    read (for attaching to a log byte for byte), what it was (``built-in`` or ``file``), and the
+    validated Scenario."""
+
+    name: str
+    data: bytes
+    kind: str
+    scenario: Scenario
+
+
+def read_scenario(source: str | Path | None = None) -> ScenarioSource:
+    """Read a scenario: None (the paper's), a built-in name (`builtin_scenarios`), or a TOML file path.
+
+    A bare word such as ``paper`` or ``stock-multicopter`` is a built-in name, whatever the
+    working folder holds; ``./paper`` or ``paper.toml`` is a file.
+    """
+    if source is None:
+        source = DEFAULT_SCENARIO
+    if isinstance(source, str) and _is_name(source):
+        name, kind, label, text = f"{source}.toml", "built-in", f"built-in scenario {source}", builtin_scenario_text(source)
+    else:
+        path = Path(source)
+        name, kind, label = path.name, "file", path.name
+        text = read_text(path, ScenarioError, f"scenario file {path}")
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"scenario file {path}: not valid TOML ({exc})") from None
+        raise ScenarioError(f"{label}: not valid TOML ({exc})") from None
     try:
-        return scenario_from_dict(data)
+        scenario = scenario_from_dict(data)
     except ScenarioError as exc:
-        raise ScenarioError(f"{path.name}: {exc}") from None
+        raise ScenarioError(f"{label}: {exc}") from None
+    return ScenarioSource(name, text.encode("utf-8"), kind, scenario)
+
+
+def load_scenario(source: str | Path | None = None) -> Scenario:
+    """The scenario `source` names (see read_scenario): None for the paper's, a built-in name, or a file."""
+    return read_scenario(source).scenario

@@ -21,6 +21,7 @@ from __future__ import annotations
 import json
 import os
 import tempfile
+import warnings
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
@@ -29,7 +30,7 @@ from typing import Any
 import numpy as np
 
 from planner.channel import user_bits
-from planner.errors import OutputError, PlanFileError, ScenarioError
+from planner.errors import OutputError, PlanFileError, ScenarioError, ScenarioWarning
 from planner.files import decode_text, read_bytes
 from planner.params import Scenario, scenario_from_dict
 from planner.power import PowerBreakdown, slot_kinematics, slot_power
@@ -154,7 +155,9 @@ def plan_from_dict(data: dict[str, Any], source: str = "plan") -> Plan:
     if data.get("version") != PLAN_VERSION:
         raise PlanFileError(f"{source}: version: expected {PLAN_VERSION}, got {data.get('version')!r}")
     try:
-        scenario = scenario_from_dict(data["scenario"])
+        with warnings.catch_warnings():  # the plan is solved: its scenario's warnings were given then
+            warnings.simplefilter("ignore", ScenarioWarning)
+            scenario = scenario_from_dict(data["scenario"])
     except ScenarioError as exc:
         raise PlanFileError(f"{source}: scenario.{exc}") from None
     except KeyError:

@@ -5,18 +5,67 @@ the MAVLink 2 mission protocol (upload/download client, vehicle-side mission ser
 Units everywhere: metres, seconds, m/s; latitude and longitude in degrees; mission altitudes in
 metres above home, the home altitude in metres AMSL. Depends on `planner` (the plan file
 contract), never the other way round.
+
+Importing the package is cheap: each name is imported from its module on first use (PEP 562),
+so `planner --help` does not pay for pymavlink.
 """
 
-from mavlink_bridge.errors import MissionFileError, MissionLimitError, MissionOptionError
-from mavlink_bridge.export import add_export_arguments, export_mission, run_export
-from mavlink_bridge.formats import load_mission, write_mission
-from mavlink_bridge.link import (EmptyMissionError, LinkError, LinkTimeoutError, MissionRejectedError,
-                                 MissionVerifyError, SigningKeyError, open_link, setup_signing)
-from mavlink_bridge.geodesy import DEFAULT_HOME, Home, geodetic_to_local, local_to_geodetic, parse_home
-from mavlink_bridge.mission import ExportReport, Mission, MissionItem, MissionTimeline, plan_to_mission
-from mavlink_bridge.profiles import DEFAULT_VEHICLE, PROFILES, VehicleProfile, get_profile
-from mavlink_bridge.protocol import MissionServer, MissionVehicle
-from mavlink_bridge.upload import TransferReport, download_mission, upload_mission, verify_mission
+from importlib import import_module
+
+#: Public name -> the module that defines it.
+_EXPORTS = {
+    "DEFAULT_HOME": "mavlink_bridge.geodesy",
+    "DEFAULT_VEHICLE": "mavlink_bridge.profiles",
+    "EmptyMissionError": "mavlink_bridge.link",
+    "ExportReport": "mavlink_bridge.mission",
+    "Home": "mavlink_bridge.geodesy",
+    "LinkError": "mavlink_bridge.link",
+    "LinkTimeoutError": "mavlink_bridge.link",
+    "Mission": "mavlink_bridge.mission",
+    "MissionFileError": "mavlink_bridge.errors",
+    "MissionItem": "mavlink_bridge.mission",
+    "MissionLimitError": "mavlink_bridge.errors",
+    "MissionOptionError": "mavlink_bridge.errors",
+    "MissionRejectedError": "mavlink_bridge.link",
+    "MissionServer": "mavlink_bridge.protocol",
+    "MissionTimeline": "mavlink_bridge.mission",
+    "MissionVehicle": "mavlink_bridge.protocol",
+    "MissionVerifyError": "mavlink_bridge.link",
+    "PROFILES": "mavlink_bridge.profiles",
+    "SigningKeyError": "mavlink_bridge.link",
+    "TransferReport": "mavlink_bridge.upload",
+    "VehicleProfile": "mavlink_bridge.profiles",
+    "add_export_arguments": "mavlink_bridge.export",
+    "download_mission": "mavlink_bridge.upload",
+    "export_mission": "mavlink_bridge.export",
+    "geodetic_to_local": "mavlink_bridge.geodesy",
+    "get_profile": "mavlink_bridge.profiles",
+    "load_mission": "mavlink_bridge.formats",
+    "local_to_geodetic": "mavlink_bridge.geodesy",
+    "open_link": "mavlink_bridge.link",
+    "parse_home": "mavlink_bridge.geodesy",
+    "plan_to_mission": "mavlink_bridge.mission",
+    "run_export": "mavlink_bridge.export",
+    "setup_signing": "mavlink_bridge.link",
+    "upload_mission": "mavlink_bridge.upload",
+    "verify_mission": "mavlink_bridge.upload",
+    "write_mission": "mavlink_bridge.formats",
+}
+
+
+def __getattr__(name: str):
+    try:
+        module = _EXPORTS[name]
+    except KeyError:
+        raise AttributeError(f"module 'mavlink_bridge' has no attribute {name!r}") from None
+    value = getattr(import_module(module), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    return sorted(__all__)
+
 
 __all__ = [
     "DEFAULT_HOME",

@@ -122,6 +122,16 @@ def check_export_options(args: argparse.Namespace) -> None:
         raise MissionOptionError(f"--mission: folder {str(folder)!r} does not exist")
 
 
+def report_option_error(check, args: argparse.Namespace, err: TextIO | None = None) -> int:
+    """Run check(args); a MissionOptionError prints as ``ErrorType: message`` and gives exit code 2, else 0."""
+    try:
+        check(args)
+    except MissionOptionError as exc:
+        print(f"{type(exc).__name__}: {exc}", file=sys.stderr if err is None else err)
+        return 2
+    return 0
+
+
 def run_export(args: argparse.Namespace, plan: Plan, out: TextIO | None = None, err: TextIO | None = None) -> int:
     """Export `plan` as the parsed `args` say; print the summary (or JSON with --json). Returns the exit code.
 

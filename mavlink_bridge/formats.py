@@ -25,15 +25,13 @@ import math
 from pathlib import Path
 from typing import Any
 
-from pymavlink import mavutil
-
+from mavlink_bridge.enums import mavlink
 from mavlink_bridge.errors import MissionFileError, MissionOptionError
 from mavlink_bridge.geodesy import Home
 from mavlink_bridge.mission import COMMAND_FRAME, HOME_FRAME, Mission, MissionItem
 from planner.files import decode_text, read_bytes
 from planner.plan import write_atomic
 
-mavlink = mavutil.mavlink
 
 FORMATS = ("waypoints", "plan")
 WPL_HEADER = "QGC WPL 110"

@@ -47,8 +47,8 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from pymavlink import mavutil
 
+from mavlink_bridge.enums import mavlink
 from mavlink_bridge.errors import MissionFileError, MissionLimitError, MissionOptionError
 from mavlink_bridge.geodesy import DEFAULT_HOME, Home, check_home, geodetic_to_local, local_to_geodetic
 from mavlink_bridge.profiles import (DEFAULT_VEHICLE, VehicleProfile, get_profile, required_tilt_deg,
@@ -56,7 +56,6 @@ from mavlink_bridge.profiles import (DEFAULT_VEHICLE, VehicleProfile, get_profil
 from planner.plan import Plan
 from planner.power import thrust_to_weight
 
-mavlink = mavutil.mavlink
 
 #: Frames: nav items are relative to home's altitude, DO commands have no position, home is AMSL.
 NAV_FRAME = mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT

@@ -27,11 +27,10 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from pymavlink import mavutil
 
+from mavlink_bridge.enums import mavlink
 from mavlink_bridge.errors import MissionOptionError
 
-mavlink = mavutil.mavlink
 
 
 @dataclass(frozen=True)

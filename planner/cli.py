@@ -1,4 +1,10 @@
-"""`planner`: solve, compare, figures, export, upload. A thin shell over the library.
+"""`planner`: solve, compare, figures, and the commands other packages register. A thin shell over the library.
+
+The packages that own a command register it in the entry-point group ``uav_ee_planner.commands``
+(pyproject.toml): each entry point names a `Command`. `mavlink_bridge` provides ``export`` and
+``upload``, so `planner` never imports the MAVLink side; the shell only finds what is installed.
+A command's arguments are added only when that command runs, and heavy modules are imported
+only where they are used, so ``planner --help`` starts in well under a second.
 
 Errors the product raises on purpose print as one line ``ErrorType: message`` and exit 2.
 """
@@ -8,12 +14,32 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING, Callable
 
-from planner.errors import PlannerError, ScenarioError
-from planner.params import Scenario, load_scenario
+from planner.errors import PlannerError, ScenarioError, show_warnings_as_lines
+
+if TYPE_CHECKING:  # the annotations only: planner.params imports numpy
+    from planner.params import Scenario
 
 SCHEMES = ("gpecm", "zeng", "pecm-ht")
+#: The entry-point group in which packages register their `planner` commands.
+COMMAND_GROUP = "uav_ee_planner.commands"
+
+
+@dataclass(frozen=True)
+class Command:
+    """A `planner` sub-command: its name and one-line help, how to add its arguments, how to run it.
+
+    add_arguments(parser) is called only when the command is the one being run (or its help is
+    asked for); run(args) returns the exit code and may raise PlannerError, which the shell prints.
+    """
+
+    name: str
+    help: str
+    add_arguments: Callable[[argparse.ArgumentParser], None]
+    run: Callable[[argparse.Namespace], int]
 
 
 def _progress(entry: dict) -> None:
@@ -22,6 +48,8 @@ def _progress(entry: dict) -> None:
 
 
 def _scenario(args) -> Scenario:
+    from planner.params import load_scenario
+
     scenario = load_scenario(getattr(args, "scenario", None))
     if getattr(args, "T", None) is not None:
         scenario = scenario.with_duration(args.T)
@@ -87,6 +115,8 @@ def compare(scenario: Scenario, durations: list[float], quiet: bool = True) -> l
 
 
 def cmd_compare(args) -> int:
+    from planner.params import load_scenario
+
     scenario = load_scenario(args.scenario)
     rows = compare(scenario, _parse_durations(args.T), quiet=args.quiet)
     if args.json:
@@ -103,6 +133,7 @@ def cmd_compare(args) -> int:
 
 def cmd_figures(args) -> int:
     from planner.figures import make_figures
+    from planner.params import load_scenario
 
     paths = make_figures(load_scenario(args.scenario), Path(args.out), _parse_durations(args.T),
                          progress=lambda msg: print(msg, file=sys.stderr))
@@ -111,77 +142,84 @@ def cmd_figures(args) -> int:
     return 0
 
 
-def cmd_export(args) -> int:
-    # The shell composes the packages; planner's library never imports mavlink_bridge.
-    from mavlink_bridge.errors import MissionOptionError
-    from mavlink_bridge.export import check_export_options, run_export
-    from planner.plan import load_plan
-
-    if args.plan and args.scenario:
-        raise ScenarioError("--plan and --scenario: give one, not both")
-    try:
-        check_export_options(args)  # before a solve that may take a while
-    except MissionOptionError as exc:
-        print(f"{type(exc).__name__}: {exc}", file=sys.stderr)
-        return 2
-    plan = load_plan(args.plan) if args.plan else solve_plan(load_scenario(args.scenario), args.model,
-                                                              quiet=args.quiet or args.json)
-    return run_export(args, plan)
+SCENARIO_HELP = "scenario: a built-in name (paper, stock-multicopter) or a TOML file (default: paper)"
 
 
-def cmd_upload(args) -> int:
-    from mavlink_bridge.upload import run_upload
-
-    return run_upload(args)
-
-
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="planner", description="Energy-efficient UAV trajectory and schedule (GPECM).")
-    sub = p.add_subparsers(dest="command", required=True)
-
-    s = sub.add_parser("solve", help="optimise trajectory and schedule; write a plan")
-    s.add_argument("--scenario", help="scenario TOML (default: the paper's, missions/paper.toml)")
+def _solve_arguments(s: argparse.ArgumentParser) -> None:
+    s.add_argument("--scenario", help=SCENARIO_HELP)
     s.add_argument("--T", type=float, help="mission duration in s (overrides the scenario)")
     s.add_argument("--model", choices=SCHEMES, default="gpecm")
     s.add_argument("--out", help="write the plan JSON here")
     s.add_argument("--json", action="store_true", help="print the summary as JSON")
     s.add_argument("--quiet", action="store_true", help="no progress on stderr")
-    s.set_defaults(func=cmd_solve)
 
-    c = sub.add_parser("compare", help="GPECM vs Zeng vs PECM-HT for several T")
-    c.add_argument("--scenario")
+
+def _compare_arguments(c: argparse.ArgumentParser) -> None:
+    c.add_argument("--scenario", help=SCENARIO_HELP)
     c.add_argument("--T", default="100,150,200,250", help="comma-separated durations, s")
     c.add_argument("--json", action="store_true")
     c.add_argument("--quiet", action="store_true", default=True, help=argparse.SUPPRESS)
-    c.set_defaults(func=cmd_compare)
 
-    f = sub.add_parser("figures", help="the paper's three figures as PNG")
-    f.add_argument("--scenario")
+
+def _figures_arguments(f: argparse.ArgumentParser) -> None:
+    f.add_argument("--scenario", help=SCENARIO_HELP)
     f.add_argument("--out", default="figs")
     f.add_argument("--T", default="100,150,200,250", help="durations of the EE-vs-T figure, s")
-    f.set_defaults(func=cmd_figures)
 
-    e = sub.add_parser("export", help="write the plan as a MAVLink mission (.waypoints or .plan)")
-    src = e.add_mutually_exclusive_group()
-    src.add_argument("--scenario", help="solve this scenario (default: the paper's)")
-    src.add_argument("--plan", help="export an existing plan JSON instead of solving")
-    e.add_argument("--model", choices=SCHEMES, default="gpecm", help="scheme to solve when no --plan is given")
-    e.add_argument("--quiet", action="store_true")
-    # The shell composes the packages (planner's library never imports mavlink_bridge).
-    from mavlink_bridge.export import add_export_arguments
-    from mavlink_bridge.upload import add_upload_arguments
 
-    add_export_arguments(e)
-    e.set_defaults(func=cmd_export)
+BUILT_IN = (
+    Command("solve", "optimise trajectory and schedule; write a plan", _solve_arguments, cmd_solve),
+    Command("compare", "GPECM vs Zeng vs PECM-HT for several T", _compare_arguments, cmd_compare),
+    Command("figures", "the paper's three figures as PNG (needs matplotlib: pip install 'uav-ee-planner[plots]')",
+            _figures_arguments, cmd_figures),
+)
 
-    u = sub.add_parser("upload", help="upload a mission to a vehicle over MAVLink (and --verify it)")
-    add_upload_arguments(u)
-    u.set_defaults(func=cmd_upload)
+
+def _unavailable(name: str, exc: Exception) -> Command:
+    """A registered command whose package cannot be imported: it says why when run."""
+    def run(args) -> int:
+        raise PlannerError(f"planner {name}: not available ({type(exc).__name__}: {exc})")
+    return Command(name, f"(not available: {type(exc).__name__})", lambda p: None, run)
+
+
+def commands() -> list[Command]:
+    """The built-in commands, then those registered in COMMAND_GROUP, by name."""
+    from importlib.metadata import entry_points
+
+    found = {c.name: c for c in BUILT_IN}
+    for ep in sorted(entry_points(group=COMMAND_GROUP), key=lambda e: e.name):
+        if ep.name in found:
+            continue
+        try:
+            cmd = ep.load()
+        except Exception as exc:  # a broken plug-in must not take the other commands down
+            cmd = _unavailable(ep.name, exc)
+        found[ep.name] = cmd
+    return list(found.values())
+
+
+def _chosen(argv: list[str]) -> str | None:
+    """The sub-command named on the command line: the first word that is not an option."""
+    return next((a for a in argv if not a.startswith("-")), None)
+
+
+def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
+    """The parser; only the command named in `argv` gets its arguments (all of them when argv is None)."""
+    p = argparse.ArgumentParser(prog="planner", description="Energy-efficient UAV trajectory and schedule (GPECM).")
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    chosen = _chosen(argv) if argv is not None else None
+    for cmd in commands():
+        sp = sub.add_parser(cmd.name, help=cmd.help, description=cmd.help)
+        if argv is None or cmd.name == chosen:
+            cmd.add_arguments(sp)
+        sp.set_defaults(func=cmd.run)
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    show_warnings_as_lines()
+    args = build_parser(argv).parse_args(argv)
     try:
         return args.func(args)
     except PlannerError as exc:

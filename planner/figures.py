@@ -7,6 +7,7 @@ from typing import Callable
 
 import numpy as np
 
+from planner.errors import pyplot
 from planner.params import Scenario
 
 _STYLE = {"gpecm": ("GPECM", "tab:blue"), "zeng": ("Zeng PECM (under GPECM)", "tab:red"),
@@ -15,7 +16,7 @@ _STYLE = {"gpecm": ("GPECM", "tab:blue"), "zeng": ("Zeng PECM (under GPECM)", "t
 
 def _finish(fig, ax, xlabel: str, ylabel: str, title: str, path: Path) -> Path:
     """Label, grid and legend the axes, then write the figure atomically and close it."""
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
@@ -32,10 +33,7 @@ def _finish(fig, ax, xlabel: str, ylabel: str, title: str, path: Path) -> Path:
 def make_figures(scenario: Scenario, out: Path, durations: list[float],
                  progress: Callable[[str], None] = lambda m: None) -> list[Path]:
     """Solve the three schemes at the scenario's T and at each of `durations`; write three PNGs."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()  # before any solve: without matplotlib, say so at once
 
     from planner.optimiser import solve
 

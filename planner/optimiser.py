@@ -23,7 +23,7 @@ import clarabel
 import numpy as np
 
 from planner.baselines import feasible_start, hover_tour
-from planner.errors import SolverError
+from planner.errors import SolverError, require_extra
 from planner.params import Scenario
 from planner.plan import Plan
 from planner.scheduling import ScheduleLP, round_schedule, schedule_lp, schedule_one_hot, solver_settings
@@ -106,6 +106,7 @@ def optimise(scenario: Scenario, model: str = "gpecm", options: SolveOptions | N
     counter = _Counter()
     settings = options.clarabel_settings()
     if options.backend == "cvxpy":
+        require_extra("cvxpy", "reference", "the cvxpy reference backend")
         from planner.reference import CvxpyTrajectoryProblem, schedule_lp_cvxpy as lp_solve
 
         problem = CvxpyTrajectoryProblem(scenario, model, settings=settings)

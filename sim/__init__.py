@@ -13,9 +13,26 @@ try:
 except PackageNotFoundError:  # pragma: no cover - running from a source tree without installing
     __version__ = "0.0.0"
 
-from sim.errors import LogFileError, MissionReplayError, SimError, SimOptionError  # noqa: E402
-from sim.replay import Replay, default_accel, replay, summarise  # noqa: E402
-from sim.vehicle import PHASES, Flight, VehicleConfig, fly  # noqa: E402
+from importlib import import_module  # noqa: E402
+
+#: Public name -> the module that defines it, imported on first use (PEP 562): `sim --help` and
+#: `from sim.errors import ...` do not pay for numpy, pymavlink and the models.
+_EXPORTS = {
+    "Flight": "sim.vehicle", "LogFileError": "sim.errors", "MissionReplayError": "sim.errors",
+    "PHASES": "sim.vehicle", "Replay": "sim.replay", "SimError": "sim.errors", "SimOptionError": "sim.errors",
+    "VehicleConfig": "sim.vehicle", "default_accel": "sim.replay", "fly": "sim.vehicle", "replay": "sim.replay",
+    "summarise": "sim.replay",
+}
+
+
+def __getattr__(name: str):
+    try:
+        module = _EXPORTS[name]
+    except KeyError:
+        raise AttributeError(f"module 'sim' has no attribute {name!r}") from None
+    value = getattr(import_module(module), name)
+    globals()[name] = value
+    return value
 
 __all__ = [
     "Flight",

@@ -48,7 +48,7 @@ def read_log(path: str | Path) -> dict[str, Any]:
         "metadata": meta, "attachments": attachments, "n": n,
         "dt_s": float(meta[S.METADATA_RUN]["dt_s"]),
         "x": np.array([s["position"]["x"] for s in state]), "y": np.array([s["position"]["y"] for s in state]),
-        "z": np.array([s["position"]["altitude"] for s in state]),
+        "z": np.array([s["position"]["altitude_rel_m"] for s in state]),
         "phase": np.array([s["phase"] for s in state]),
         "total_w": np.array([p["total_w"] for p in power]),
         "components": {c: np.array([p["components"][c] for p in power]) for c in comp},
@@ -121,11 +121,9 @@ def format_summary(s: dict[str, Any]) -> str:
 
 def make_plots(log: dict[str, Any], folder: str | Path) -> list[Path]:
     """track.png (local map, users, scheduled user coloured), power.png (power and its parts), snr.png."""
-    import matplotlib
+    from planner.errors import pyplot
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     t = np.arange(log["n"]) * log["dt_s"]

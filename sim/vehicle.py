@@ -47,13 +47,12 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from pymavlink import mavutil
 
+from mavlink_bridge.enums import mavlink
 from mavlink_bridge.geodesy import geodetic_to_local
 from mavlink_bridge.mission import Mission
 from sim.errors import MissionReplayError, SimOptionError
 
-mavlink = mavutil.mavlink
 
 #: Phase labels of the flight, in order: climb and the way to the first waypoint; the mission
 #: from its first waypoint to leaving its last (what a plan models); return; descent.

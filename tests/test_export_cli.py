@@ -14,7 +14,7 @@ import mavlink_bridge
 from mavlink_bridge import (DEFAULT_VEHICLE, Home, MissionLimitError, add_export_arguments, export_mission,
                             load_mission, run_export)
 from planner.baselines import feasible_start, hover_tour
-from planner.params import PAPER_SCENARIO, load_scenario
+from planner.params import load_scenario
 from planner.plan import Plan, save_plan, load_plan
 
 mavlink = mavutil.mavlink
@@ -28,7 +28,7 @@ def paper_plan() -> Plan:
 
 @pytest.fixture(scope="module")
 def stock_plan() -> Plan:
-    s = load_scenario(PAPER_SCENARIO.parent / "stock-multicopter.toml")
+    s = load_scenario("stock-multicopter")
     return Plan(s, "pecm-ht", feasible_start(s), np.full(s.n_slots, -1))
 
 
@@ -63,18 +63,47 @@ def test_errors_derive_from_planner_error():
         assert issubclass(getattr(mavlink_bridge, name), PlannerError)
 
 
-def test_planner_library_never_imports_mavlink_bridge():
-    """Dependencies point one way; only the command-line shell (planner/cli.py) composes the packages."""
+def test_no_module_of_planner_imports_mavlink_bridge_or_sim():
+    """Dependencies point one way: planner -> mavlink_bridge -> sim. The MAVLink commands of the
+    `planner` shell come from the entry-point group, not from an import."""
     import ast
     import pathlib
-    root = pathlib.Path(PAPER_SCENARIO).parent.parent / "planner"
-    for path in root.glob("*.py"):
-        if path.name == "cli.py":
-            continue
+
+    import planner
+
+    root = pathlib.Path(planner.__file__).parent
+    files = sorted(root.rglob("*.py"))
+    assert any(f.name == "cli.py" for f in files)
+    for path in files:
         for node in ast.walk(ast.parse(path.read_text())):
             names = ([a.name for a in node.names] if isinstance(node, ast.Import)
-                     else [node.module or ""] if isinstance(node, ast.ImportFrom) else [])
-            assert not any(n.split(".")[0] == "mavlink_bridge" for n in names), path
+                     else [node.module or ""] if isinstance(node, ast.ImportFrom) and node.level == 0 else [])
+            assert not any(n.split(".")[0] in ("mavlink_bridge", "sim") for n in names), (path, names)
+            if isinstance(node, ast.Call) and getattr(node.func, "attr", "") == "import_module":
+                arg = node.args[0] if node.args else None
+                assert not (isinstance(arg, ast.Constant) and str(arg.value).split(".")[0] in ("mavlink_bridge", "sim"))
+
+
+def test_mavlink_bridge_never_imports_sim():
+    import ast
+    import pathlib
+
+    root = pathlib.Path(mavlink_bridge.__file__).parent
+    for path in root.rglob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            names = ([a.name for a in node.names] if isinstance(node, ast.Import)
+                     else [node.module or ""] if isinstance(node, ast.ImportFrom) and node.level == 0 else [])
+            assert not any(n.split(".")[0] == "sim" for n in names), (path, names)
+
+
+def test_export_and_upload_are_registered_commands_of_mavlink_bridge():
+    from importlib.metadata import entry_points
+
+    from planner.cli import COMMAND_GROUP, commands
+
+    eps = {ep.name: ep.value for ep in entry_points(group=COMMAND_GROUP)}
+    assert eps == {"export": "mavlink_bridge.commands:EXPORT", "upload": "mavlink_bridge.commands:UPLOAD"}
+    assert [c.name for c in commands()] == ["solve", "compare", "figures", "export", "upload"]
 
 
 def test_export_with_no_options_succeeds_on_the_paper_plan(paper_plan, tmp_path):

@@ -129,8 +129,7 @@ def test_nan_position_in_plan_is_refused(mission, tmp_path):
 
 def test_px4_plan_writes_unset_yaw_as_null(tmp_path):
     from planner.baselines import feasible_start
-    from planner.params import PAPER_SCENARIO
-    stock = load_scenario(PAPER_SCENARIO.parent / "stock-multicopter.toml")
+    stock = load_scenario("stock-multicopter")
     m, _ = plan_to_mission(Plan(stock, "x", feasible_start(stock), np.full(stock.n_slots, -1)), profile="px4")
     doc = json.loads(write_mission(m, tmp_path / "px4.plan", firmware_type=mavlink.MAV_AUTOPILOT_PX4).read_text())
     waypoints = [e for e in doc["mission"]["items"] if e["command"] == mavlink.MAV_CMD_NAV_WAYPOINT]

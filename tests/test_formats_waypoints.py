@@ -11,7 +11,7 @@ from pymavlink import mavutil, mavwp
 from mavlink_bridge import Home, Mission, MissionFileError, MissionItem, load_mission, plan_to_mission, write_mission
 from mavlink_bridge.formats import format_waypoints
 from planner.baselines import feasible_start
-from planner.params import PAPER_SCENARIO, load_scenario
+from planner.params import load_scenario
 from planner.plan import Plan
 
 mavlink = mavutil.mavlink
@@ -127,7 +127,7 @@ def test_unset_parameters_are_nan_but_positions_never(tmp_path):
 
 
 def test_px4_waypoints_leave_yaw_unset(tmp_path):
-    stock = load_scenario(PAPER_SCENARIO.parent / "stock-multicopter.toml")
+    stock = load_scenario("stock-multicopter")
     m, _ = plan_to_mission(Plan(stock, "x", feasible_start(stock), np.full(stock.n_slots, -1)), profile="px4")
     back = load_mission(write_mission(m, tmp_path / "px4.waypoints"))
     nav = [it for it in back.items[1:] if it.command in (mavlink.MAV_CMD_NAV_WAYPOINT, mavlink.MAV_CMD_NAV_TAKEOFF)]

@@ -15,7 +15,7 @@ from mavlink_bridge import (MissionLimitError, MissionOptionError, geodetic_to_l
                             plan_to_mission)
 from mavlink_bridge.mission import ExportReport
 from planner.baselines import feasible_start, hover_tour
-from planner.params import PAPER_SCENARIO, load_scenario
+from planner.params import load_scenario
 from planner.plan import Plan
 
 mavlink = mavutil.mavlink
@@ -86,7 +86,7 @@ def ht_plan() -> Plan:
 
 @pytest.fixture(scope="module")
 def stock_plan() -> Plan:
-    s = load_scenario(PAPER_SCENARIO.parent / "stock-multicopter.toml")
+    s = load_scenario("stock-multicopter")
     return Plan(s, "pecm-ht", feasible_start(s), np.full(s.n_slots, -1))
 
 
@@ -181,7 +181,7 @@ def test_export_refuses_a_speed_slot_in_the_middle_of_the_plan():
 
 
 def test_export_refuses_acceleration_above_the_profile(ht_plan):
-    s = load_scenario(PAPER_SCENARIO.parent / "stock-multicopter.toml")
+    s = load_scenario("stock-multicopter")
     plan = Plan(s, "pecm-ht", hover_tour(s), np.full(s.n_slots, -1))  # sharp corners
     with pytest.raises(MissionLimitError, match=r"^slot \d+: acceleration \d+\.\d m/s\^2 exceeds arducopter's "
                                                 r"WPNAV_ACCEL limit 5 m/s\^2; plan with max_accel_mps2"):

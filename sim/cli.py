@@ -82,8 +82,20 @@ def _warn_if_open_ended(mission, path: Path) -> None:
               "the flight ends hovering at its last waypoint; is the file complete?", file=sys.stderr)
 
 
+def _read_scenario(args):
+    """The scenario to fly with and its attachment: --scenario, or the paper's built-in when there
+    is no plan either (the log then says which users and airframe it was evaluated with); None
+    and None when the plan's own scenario is used."""
+    from planner.params import read_scenario
+    from sim.log import Attachment
+
+    if args.scenario is None and args.plan:
+        return None, None
+    src = read_scenario(args.scenario)
+    return src.scenario, Attachment(src.name, "application/toml", src.data)
+
+
 def cmd_replay(args) -> int:
-    from planner.params import load_scenario
     from planner.plan import read_plan
     from sim.log import Attachment, write_log
     from sim.replay import replay
@@ -104,11 +116,12 @@ def cmd_replay(args) -> int:
     if args.plan:
         plan_bytes, plan = read_plan(args.plan)
         plan_att = Attachment(Path(args.plan).name, "application/json", plan_bytes)
-    scenario = load_scenario(args.scenario) if args.scenario else None
+    scenario, scenario_att = _read_scenario(args)
     media = "application/json" if mission_path.suffix.lower() == ".plan" else "text/plain"
     r = replay(mission, plan, scenario, config=cfg, accel_mps2=args.accel)
     _interrupt_on_sigterm()
-    res = write_log(r, out, origin, Attachment(mission_path.name, media, mission_bytes), plan_att)
+    res = write_log(r, out, origin, Attachment(mission_path.name, media, mission_bytes), plan_att,
+                    scenario=scenario_att)
     res["mcap"] = str(out)
     if args.json:
         print(json.dumps(res, indent=1, allow_nan=False))
@@ -138,7 +151,6 @@ def cmd_review(args) -> int:
 
 def cmd_stream(args) -> int:
     from mavlink_bridge.link import open_link, setup_signing
-    from planner.params import load_scenario
     from planner.plan import read_plan
     from sim.stream import COMPONENT_ID, SYSTEM_ID, FlightSettings, StreamVehicle, bind_towards
     from sim.vehicle import VehicleConfig
@@ -152,7 +164,7 @@ def cmd_stream(args) -> int:
     plan = plan_bytes = None
     if args.plan:
         plan_bytes, plan = read_plan(args.plan)
-    scenario = load_scenario(args.scenario) if args.scenario else None
+    scenario, scenario_att = _read_scenario(args)
     settings = FlightSettings(plan, scenario, cfg, args.accel)
 
     def progress(text: str) -> None:
@@ -167,7 +179,7 @@ def cmd_stream(args) -> int:
                                 wait_for_start=args.wait_for_start, allow_upload_in_flight=args.allow_upload_in_flight,
                                 mcap=out, mission_bytes=mission_bytes, mission_name=mission_path.name,
                                 plan_bytes=plan_bytes, plan_name=Path(args.plan).name if args.plan else "plan.json",
-                                progress=progress)
+                                scenario_attachment=scenario_att, progress=progress)
         r = vehicle.flight
         progress(f"vehicle {SYSTEM_ID}/{COMPONENT_ID} on {args.gcs}: {len(mission.items)} items, "
                  f"{r.n_steps * r.flight.dt_s:.1f} s of flight at speedup {args.speedup:g}; "
@@ -199,8 +211,8 @@ def build_parser() -> argparse.ArgumentParser:
     r = sub.add_parser("replay", help="fly a mission with the kinematic vehicle; write an MCAP log")
     r.add_argument("mission", help="mission file (.waypoints QGC WPL 110, or .plan)")
     r.add_argument("--plan", help="the plan the mission was exported from: serve its schedule, compare its EE")
-    r.add_argument("--scenario", help="scenario TOML for users, airframe and link (default: the plan's, "
-                                      "else the paper's)")
+    r.add_argument("--scenario", help="scenario for users, airframe and link: a built-in name (paper, "
+                                      "stock-multicopter) or a TOML file (default: the plan's, else paper)")
     r.add_argument("--mcap", required=True, help="flight log to write (.mcap)")
     r.add_argument("--rate", type=float, default=50.0, help="simulation and log rate, Hz (default: 50)")
     r.add_argument("--accel", type=float, default=None,
@@ -221,8 +233,8 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("stream", help="fly a mission in (scaled) real time as a MAVLink vehicle to a ground station")
     s.add_argument("mission", help="mission file (.waypoints QGC WPL 110, or .plan)")
     s.add_argument("--plan", help="the plan the mission was exported from: serve its schedule")
-    s.add_argument("--scenario", help="scenario TOML for users, airframe and link (default: the plan's, "
-                                      "else the paper's)")
+    s.add_argument("--scenario", help="scenario for users, airframe and link: a built-in name (paper, "
+                                      "stock-multicopter) or a TOML file (default: the plan's, else paper)")
     s.add_argument("--gcs", default="udpout:127.0.0.1:14550", metavar="CONNECTION",
                    help="pymavlink connection string to the ground station (default udpout:127.0.0.1:14550; "
                         "udpin:127.0.0.1:PORT to wait for one; binds only to what it names)")
@@ -245,6 +257,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from planner.errors import show_warnings_as_lines
+
+    show_warnings_as_lines()
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)

@@ -236,13 +236,20 @@ def _ground_users(r: Replay, stamp: dict) -> tuple[dict, dict]:
 
 
 def run_metadata(r: Replay, origin_ns: int, n_steps: int, mission: Attachment | None,
-                 plan: Attachment | None, status: str) -> dict[str, str]:
-    """The `uavsim.run` record: what was run, with which settings (all values strings)."""
+                 plan: Attachment | None, status: str, scenario: Attachment | None = None) -> dict[str, str]:
+    """The `uavsim.run` record: what was run, with which settings (all values strings).
+
+    `plan` says ``none`` when the flight had no plan (its schedule is then the best one for the
+    flown path); `scenario_attachment` names the attached scenario file, when one was attached
+    (always without a plan: it says which users, airframe and link the log was evaluated with).
+    """
     cfg = r.flight.config
     return _strings({
         "sim_version": __version__, "time_origin_unix_ns": str(origin_ns), "dt_s": cfg.dt_s,
         "dt_ns": str(cfg.dt_ns), "n_steps": str(n_steps), "status": status,
         "mission_attachment": mission.name if mission else "", "planner_attachment": plan.name if plan else "",
+        "scenario_attachment": scenario.name if scenario else "",
+        "plan": "given" if r.plan is not None else "none",
         "home": [r.mission.home.lat_deg, r.mission.home.lon_deg, r.mission.home.alt_m],
         "users_m": [list(u) for u in r.scenario.users_m],
         "accel_mps2": cfg.accel_mps2, "accel_source": r.accel_source,
@@ -256,10 +263,10 @@ def run_metadata(r: Replay, origin_ns: int, n_steps: int, mission: Attachment | 
 def write_log(r: Replay, path: str | Path, time_origin_ns: int, mission: Attachment | None = None,
               plan: Attachment | None = None, progress: Callable[[int, int], None] | None = None,
               writer: str | None = None, compression: str | None = None, chunk_size: int | None = None,
-              status: str = "complete") -> dict:
+              status: str = "complete", scenario: Attachment | None = None) -> dict:
     """Write the replay `r` to the MCAP file `path`; return the results written (uavsim.results).
 
-    time_origin_ns: the UNIX time (ns) of step 0. mission, plan: the files to attach as read.
+    time_origin_ns: the UNIX time (ns) of step 0. mission, plan, scenario: the files to attach as read.
     progress(k, n) is called every PROGRESS_EVERY steps. writer: one of WRITERS (default
     DEFAULT_WRITER); compression: "zstd", "lz4" or "" (default: zstd, else lz4, else none);
     chunk_size: the writer's target chunk size in bytes (default: the writer's, 1 MiB). See the
@@ -287,7 +294,7 @@ def write_log(r: Replay, path: str | Path, time_origin_ns: int, mission: Attachm
     try:
         w = _open_writer(writer, tmp, compression, chunk_size)
         channels = {topic: w.channel(topic, schema) for topic, schema in S.CHANNELS.items()}
-        for att in (mission, plan):
+        for att in (mission, plan, scenario):
             if att is not None:
                 w.attach(att, time_origin_ns)
         try:
@@ -298,7 +305,7 @@ def write_log(r: Replay, path: str | Path, time_origin_ns: int, mission: Attachm
         status = "interrupted" if interrupted else status
         results = summarise(r, done)
         results["status"] = status
-        w.metadata(S.METADATA_RUN, run_metadata(r, time_origin_ns, done, mission, plan, status))
+        w.metadata(S.METADATA_RUN, run_metadata(r, time_origin_ns, done, mission, plan, status, scenario))
         w.metadata(S.METADATA_RESULTS, _strings(results))
         w.finish()
         w = None
@@ -365,7 +372,7 @@ def _write_messages(channels: dict[str, Log], r: Replay, origin_ns: int,
     pose_t = stamp_t + ('"frame_id":"%s","pose":{"position":{"x":%%s,"y":%%s,"z":%%s},'
                         '"orientation":{"x":0.0,"y":0.0,"z":%%s,"w":%%s}}}' % S.FRAME_MAP).encode()
     state_t = stamp_t + (b'"mission_item_index":%d,"phase":"%s","commanded_speed_mps":%s,'
-                         b'"position":{"latitude":%s,"longitude":%s,"altitude":%s,"x":%s,"y":%s},'
+                         b'"position":{"latitude":%s,"longitude":%s,"altitude_rel_m":%s,"x":%s,"y":%s},'
                          b'"velocity":{"x":%s,"y":%s,"z":%s},"acceleration":{"x":%s,"y":%s,"z":%s}}')
     power_t = stamp_t + (b'"total_w":%s,"components":{"blade_w":%s,"induced_w":%s,"parasite_w":%s,"climb_w":%s},'
                          b'"thrust_to_weight":%s}')

@@ -2,8 +2,8 @@
 
 Every schema's name is its `title`; every object in a schema has ``"type": "object"``; no type
 lists and no null. The foxglove.* schemas are the subset of Foxglove's own JSON schemas this log
-uses (same field names and types; per-step messages add `step`). `check_instance` validates a
-decoded message against a schema, for the subset of JSON Schema used here.
+uses (same field names and types; per-step messages add `step`). The tests validate every
+message against these with the `jsonschema` package.
 """
 
 from __future__ import annotations
@@ -82,7 +82,9 @@ STATE = _obj({
               "description": "takeoff (climb and the way to the first waypoint), mission (what a plan models), "
                              "return, landing"},
     "commanded_speed_mps": _num("Speed limit in force, m/s (leg ground speed; climb/descent speed; 0 waiting)"),
-    "position": _obj({"latitude": _num("deg"), "longitude": _num("deg"), "altitude": _num("m above home"),
+    "position": _obj({"latitude": _num("deg"), "longitude": _num("deg"),
+                      "altitude_rel_m": _num("Height above home, m (the mission's relative altitude; "
+                                             "/uav/fix.altitude is above mean sea level)"),
                       "x": _num("m east of home"), "y": _num("m north of home")}),
     "velocity": _xyz("Velocity east/north/up, m/s"),
     "acceleration": _xyz("Acceleration east/north/up, m/s^2"),
@@ -132,42 +134,3 @@ CHANNELS: dict[str, dict[str, Any]] = {
 }
 #: The topics with one message per step.
 PER_STEP_TOPICS = (TOPIC_FIX, TOPIC_POSE, TOPIC_STATE, TOPIC_POWER, TOPIC_LINKS)
-
-_TYPES = {"object": dict, "array": list, "string": str, "boolean": bool}
-
-
-def check_instance(instance: Any, schema: dict[str, Any], path: str = "$") -> None:
-    """Raise ValueError naming the path if `instance` breaks `schema` (type, properties, required,
-    items, minItems, maxItems, enum, minimum, maximum: the subset of JSON Schema these schemas use)."""
-    t = schema.get("type")
-    if t == "number":
-        ok = isinstance(instance, (int, float)) and not isinstance(instance, bool)
-    elif t == "integer":
-        ok = isinstance(instance, int) and not isinstance(instance, bool)
-    elif t is not None:
-        ok = isinstance(instance, _TYPES[t])
-    else:
-        ok = True
-    if not ok:
-        raise ValueError(f"{path}: expected {t}, got {type(instance).__name__} {instance!r}")
-    if "enum" in schema and instance not in schema["enum"]:
-        raise ValueError(f"{path}: {instance!r} not one of {schema['enum']}")
-    if "minimum" in schema and instance < schema["minimum"]:
-        raise ValueError(f"{path}: {instance!r} below {schema['minimum']}")
-    if "maximum" in schema and instance > schema["maximum"]:
-        raise ValueError(f"{path}: {instance!r} above {schema['maximum']}")
-    if t == "object":
-        for key in schema.get("required", ()):
-            if key not in instance:
-                raise ValueError(f"{path}: missing {key!r}")
-        for key, sub in schema.get("properties", {}).items():
-            if key in instance:
-                check_instance(instance[key], sub, f"{path}.{key}")
-    if t == "array":
-        if "minItems" in schema and len(instance) < schema["minItems"]:
-            raise ValueError(f"{path}: fewer than {schema['minItems']} items")
-        if "maxItems" in schema and len(instance) > schema["maxItems"]:
-            raise ValueError(f"{path}: more than {schema['maxItems']} items")
-        if "items" in schema:
-            for i, item in enumerate(instance):
-                check_instance(item, schema["items"], f"{path}[{i}]")

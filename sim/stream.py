@@ -143,7 +143,7 @@ class StreamVehicle:
     """The streaming vehicle on a pymavlink connection `conn` (source ids 1/1); see the module docstring.
 
     mission: the mission held at start; mission_bytes / mission_name: its file, attached to the
-    log; settings: how missions are replayed; speedup: sim seconds per wall second; duration_s:
+    log (so are plan_bytes / plan_name, and scenario_attachment, a sim.log.Attachment); settings: how missions are replayed; speedup: sim seconds per wall second; duration_s:
     stop after this much sim time (None: no limit); wait_for_start: wait for arm and
     MISSION_START instead of starting at once; linger_s: wall seconds on the link after the
     flight ends; battery: the pack reported; clock: wall clock (s); progress(text): what happens.
@@ -155,7 +155,7 @@ class StreamVehicle:
                  speedup: float = 1.0, duration_s: float | None = None, wait_for_start: bool = False,
                  allow_upload_in_flight: bool = False, linger_s: float = LINGER_S, battery: Battery | None = None,
                  mcap: str | Path | None = None, mission_bytes: bytes | None = None, mission_name: str = "mission.waypoints",
-                 plan_bytes: bytes | None = None, plan_name: str = "plan.json",
+                 plan_bytes: bytes | None = None, plan_name: str = "plan.json", scenario_attachment: Any = None,
                  clock: Callable[[], float] = time.monotonic, progress: Callable[[str], None] | None = None):
         if not (isinstance(speedup, (int, float)) and math.isfinite(speedup) and 0 < speedup <= 1000):
             raise SimOptionError(f"--speedup: must be a number in (0, 1000], got {speedup!r}")
@@ -170,6 +170,7 @@ class StreamVehicle:
         self.battery = battery or Battery()
         self.mcap = Path(mcap) if mcap is not None else None
         self._attachments = (mission_bytes, mission_name, plan_bytes, plan_name)
+        self._scenario_attachment = scenario_attachment  # a sim.log.Attachment, or None
         self._clock = clock
         self._progress = progress
         self.server = MissionServer(conn, mission, allow_upload_while_flying=allow_upload_in_flight,
@@ -547,7 +548,8 @@ class StreamVehicle:
             mission_att = Attachment("uploaded.waypoints", "text/plain", format_waypoints(r.mission).encode())
         plan_att = (Attachment(plan_name, "application/json", plan_bytes)
                     if self._original and plan_bytes is not None else None)
-        results = write_log(r, self.mcap, self._flight_unix_ns, mission_att, plan_att, status=status)
+        results = write_log(r, self.mcap, self._flight_unix_ns, mission_att, plan_att, status=status,
+                            scenario=self._scenario_attachment)
         results["mcap"] = str(self.mcap)
         return results
 

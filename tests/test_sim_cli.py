@@ -31,6 +31,29 @@ def test_replay_json_then_review_with_plots(tmp_path, capsys):
     assert "worst-user bits" in capsys.readouterr().out
 
 
+def test_replay_without_a_plan_attaches_the_scenario_it_used_and_says_there_was_no_plan(tmp_path, capsys):
+    from mcap.reader import make_reader
+
+    from planner.params import builtin_scenario_text
+    from sim import schemas as S
+
+    mission = tmp_path / "m.waypoints"
+    write_mission(make_mission([(0, 0), (300, -100), (0, 0)], speeds=[None, 12, 12], alt=100.0), mission, "waypoints")
+    scenario = tmp_path / "mine.toml"
+    scenario.write_text(builtin_scenario_text("paper").replace("tx_power_dbm = 20.0", "tx_power_dbm = 23.0"))
+    for extra, name, data in (([], "paper.toml", builtin_scenario_text("paper").encode()),
+                              (["--scenario", str(scenario)], "mine.toml", scenario.read_bytes())):
+        log = tmp_path / f"{name}.mcap"
+        assert main(["replay", str(mission), "--mcap", str(log), "--rate", "10", *extra]) == 0
+        capsys.readouterr()
+        with open(log, "rb") as f:
+            reader = make_reader(f)
+            run = next(m.metadata for m in reader.iter_metadata() if m.name == S.METADATA_RUN)
+            atts = {a.name: a.data for a in reader.iter_attachments()}
+        assert run["plan"] == "none" and run["planner_attachment"] == ""
+        assert run["scenario_attachment"] == name and atts[name] == data
+
+
 def test_errors_are_one_line_and_exit_2(tmp_path):
     for argv in (["replay", str(tmp_path / "missing.waypoints"), "--mcap", str(tmp_path / "f.mcap")],
                  ["replay", str(tmp_path / "missing.waypoints"), "--mcap", str(tmp_path / "no" / "f.mcap")],

@@ -81,20 +81,39 @@ def test_log_reads_back_with_the_indexed_reader(paper_log):
 
 
 def test_every_message_validates_against_its_channel_schema(paper_log):
+    from jsonschema import Draft202012Validator
+
     _, _, path = paper_log
     _, summary, _, _, msgs = read_all(path)
-    schemas = {}
+    validators = {}
     for schema in summary.schemas.values():
         assert schema.encoding == S.SCHEMA_ENCODING
         parsed = json.loads(schema.data)
         assert parsed["title"] == schema.name
-        schemas[schema.id] = parsed
+        Draft202012Validator.check_schema(parsed)
+        validators[schema.id] = Draft202012Validator(parsed)
         _check_schema_style(parsed)
     for i, (schema, channel, message) in enumerate(msgs):
         assert channel.message_encoding == S.MESSAGE_ENCODING
         if i % 7 and channel.topic not in (S.TOPIC_GROUND_USERS, S.TOPIC_GROUND_USERS_MAP):
             continue  # every 7th per-step message: the schema check is the slow part
-        S.check_instance(json.loads(message.data), schemas[schema.id], channel.topic)
+        validators[schema.id].validate(json.loads(message.data))
+
+
+def test_the_schema_check_catches_a_wrong_message():
+    """The validator is not vacuous: a message missing a field, or with a string for a number, fails."""
+    from jsonschema import Draft202012Validator, ValidationError
+
+    good = {"timestamp": {"sec": 1, "nsec": 0}, "step": 0, "mission_item_index": 2, "phase": "mission",
+            "commanded_speed_mps": 10.0,
+            "position": {"latitude": -35.0, "longitude": 149.0, "altitude_rel_m": 100.0, "x": 0.0, "y": 0.0},
+            "velocity": {"x": 0.0, "y": 0.0, "z": 0.0}, "acceleration": {"x": 0.0, "y": 0.0, "z": 0.0}}
+    v = Draft202012Validator(S.STATE)
+    v.validate(good)
+    for bad in ({**good, "position": {**good["position"], "altitude_rel_m": "100"}},
+                {k: x for k, x in good.items() if k != "velocity"}, {**good, "phase": "cruise"}):
+        with pytest.raises(ValidationError):
+            v.validate(bad)
 
 
 def _check_schema_style(node):

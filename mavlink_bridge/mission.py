@@ -391,7 +391,7 @@ def _check_plan_limits(plan: Plan, profile: VehicleProfile, cap_mps: float) -> N
             raise MissionLimitError(
                 f"slot {n}: acceleration {accels[n]:.1f} m/s^2 exceeds {profile.name}'s {profile.accel_limit_name} "
                 f"limit {profile.max_accel_mps2:g} m/s^2; plan with max_accel_mps2 <= {profile.max_accel_mps2:g} "
-                f"(missions/stock-multicopter.toml sets 2.5) or use --vehicle generic")
+                f"(--scenario stock-multicopter sets 2.5) or use --vehicle generic")
 
 
 def plan_to_mission(plan: Plan, home: Home | None = None, tolerance_m: float = 1.0,

@@ -65,13 +65,13 @@ PROFILES: dict[str, VehicleProfile] = {
         min_speed_mps=0.2, max_speed_mps=20.0, speed_limit_name="WPNAV_SPEED",
         max_accel_mps2=5.0, accel_limit_name="WPNAV_ACCEL", min_leg_m=0.1, hold_step_s=1.0,
         parameter_suffix=".parm",
-        advice="use --vehicle generic or plan with missions/stock-multicopter.toml"),
+        advice="use --vehicle generic or plan with --scenario stock-multicopter"),
     "px4": VehicleProfile(
         name="px4", firmware_type=mavlink.MAV_AUTOPILOT_PX4, max_items=2000,
         min_speed_mps=0.2, max_speed_mps=20.0, speed_limit_name="MPC_XY_VEL_MAX",
         max_accel_mps2=15.0, accel_limit_name="MPC_ACC_HOR", min_leg_m=0.1, hold_step_s=0.01,
         parameter_suffix=".params",
-        advice="use --vehicle generic or plan with missions/stock-multicopter.toml", waypoint_yaw_deg=math.nan),
+        advice="use --vehicle generic or plan with --scenario stock-multicopter", waypoint_yaw_deg=math.nan),
 }
 
 #: The profile used when none is given (see the module docstring for why).

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Callable
 
-from planner.errors import PlannerError, ScenarioError, show_warnings_as_lines
+from planner.errors import OutputError, PlannerError, ScenarioError, show_warnings_as_lines
 
 if TYPE_CHECKING:  # the annotations only: planner.params imports numpy
     from planner.params import Scenario
@@ -77,7 +77,7 @@ def cmd_solve(args) -> int:
     from planner.plan import save_plan
 
     if args.out and not Path(args.out).parent.is_dir():
-        raise ScenarioError(f"--out: folder {str(Path(args.out).parent)!r} does not exist")
+        raise OutputError(f"--out: folder {str(Path(args.out).parent)!r} does not exist")
     plan = solve_plan(_scenario(args), args.model, quiet=args.quiet)
     if args.out:
         save_plan(plan, args.out)

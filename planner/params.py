@@ -240,7 +240,12 @@ def scenario_from_dict(data: dict[str, Any]) -> Scenario:
     """Build and validate a Scenario from the nested tables of a scenario file."""
     unknown = sorted(set(data) - {"airframe", "channel", "scenario"})
     if unknown:
-        raise ScenarioError(f"{unknown[0]}: unknown table (known: airframe, channel, scenario)")
+        key = unknown[0]
+        home = next((t for t, cls in (("scenario", Scenario), ("airframe", Airframe), ("channel", Channel))
+                     if key in {f.name for f in dataclasses.fields(cls)}), None)
+        if home is not None:
+            raise ScenarioError(f"{key}: belongs in the [{home}] table, not at the top of the file")
+        raise ScenarioError(f"{key}: unknown table (known: airframe, channel, scenario)")
     for name in ("airframe", "channel", "scenario"):
         if name in data and not isinstance(data[name], dict):
             raise ScenarioError(f"{name}: expected a table, got {data[name]!r}")
@@ -334,7 +339,8 @@ def builtin_scenario_text(name: str) -> str:
     from importlib.resources import files
 
     if name not in builtin_scenarios():
-        raise ScenarioError(f"scenario {name!r}: no such built-in scenario (built-in: {', '.join(builtin_scenarios())})")
+        raise ScenarioError(f"scenario {name!r}: no such built-in scenario (built-in: {', '.join(builtin_scenarios())}; "
+                            f"write ./{name} for a file)")
     return (files(SCENARIO_PACKAGE) / f"{name}.toml").read_text(encoding="utf-8")
 
 

@@ -169,7 +169,7 @@ def test_export_refuses_speed_above_arducopter_limit_naming_slot_and_limit(ht_pl
     msg = str(exc.value)
     assert "\n" not in msg
     assert msg.startswith("slot 0: speed 40.0 m/s exceeds arducopter's WPNAV_SPEED limit 20 m/s")
-    assert "--vehicle generic" in msg and "stock-multicopter.toml" in msg
+    assert "--vehicle generic" in msg and "--scenario stock-multicopter" in msg
 
 
 def test_export_refuses_a_speed_slot_in_the_middle_of_the_plan():

@@ -25,8 +25,11 @@ def test_built_in_scenarios_are_found_by_name_and_files_by_path(tmp_path, monkey
     monkeypatch.chdir(tmp_path)
     assert load_scenario("paper.toml").duration_s == 120  # a file name is a file
     assert load_scenario("paper").duration_s == 150  # a bare word is the built-in
-    with pytest.raises(ScenarioError, match=r"'papr': no such built-in scenario \(built-in: paper, stock-multicopter\)"):
+    with pytest.raises(ScenarioError, match=r"'papr': no such built-in scenario \(built-in: paper, stock-multicopter; "
+                                            r"write ./papr for a file\)"):
         load_scenario("papr")
+    with pytest.raises(ScenarioError, match=r"duration_s: belongs in the \[scenario\] table"):
+        load_scenario(write(tmp_path, "duration_s = 150.0\n" + BASE))
 
 
 def test_paper_scenario_is_the_default(paper):

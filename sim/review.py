@@ -59,6 +59,41 @@ def read_log(path: str | Path) -> dict[str, Any]:
     }
 
 
+def read_telemetry(path: str | Path, plan=None, scenario=None, mission=None) -> dict[str, Any]:
+    """A real flight's telemetry log (.tlog) as read_log's dict: the logged track evaluated as a replay is.
+
+    The track (sim.tlog) from arming to disarming is resampled at 20 Hz; its power comes from the
+    logged velocity and acceleration (GPECM, planner.power), each user's rate from the logged
+    positions, and the schedule from `plan` (mapped by progress along the path) or, with only
+    `scenario`, the best schedule for the flown path. `mission` (the one flown) places the
+    mission phase at its first and last path waypoints exactly; without it the phase is found
+    from the plan's altitude. Users, airframe and link: `scenario`, else the plan's, else the paper's.
+    """
+    from sim.replay import evaluate
+    from sim.tlog import read_tlog, to_flight
+
+    track = read_tlog(path)
+    flight = to_flight(track, mission=mission, plan=plan)
+    if mission is None:
+        from mavlink_bridge.mission import Mission
+
+        mission = Mission(track.home, ())
+    r = evaluate(flight, mission, plan, scenario, "logged")
+    res = {k: v for k, v in r.results.items()}
+    meta = {S.METADATA_RUN: {"status": "logged", "source": Path(path).name, "dt_s": str(flight.dt_s)},
+            S.METADATA_RESULTS: {k: str(v) for k, v in res.items() if isinstance(v, (int, float))}}
+    phases = np.array(["takeoff", "mission", "return", "landing"])[flight.phase]
+    return {
+        "metadata": meta, "attachments": [], "n": flight.n_steps, "dt_s": flight.dt_s,
+        "x": flight.position_m[:, 0], "y": flight.position_m[:, 1], "z": flight.position_m[:, 2],
+        "phase": phases, "total_w": r.total_w,
+        "components": {"blade_w": r.power.blade_w, "induced_w": r.power.induced_w, "parasite_w": r.power.parasite_w,
+                       "climb_w": r.climb_w},
+        "snr_db": r.snr_db, "rate_bps": r.rate_bps, "scheduled": r.scheduled,
+        "users_m": [list(u) for u in r.scenario.users_m], "results": res,
+    }
+
+
 def summarise_log(log: dict[str, Any]) -> dict[str, Any]:
     """Flight time, distance, energy, power, bits per user, EE flown vs planned, take-off and landing costs."""
     dt, n = log["dt_s"], log["n"]
@@ -113,6 +148,10 @@ def format_summary(s: dict[str, Any]) -> str:
     if s["ee_planned_bits_per_joule"]:
         rows.append(("EE planned", f"{s['ee_planned_bits_per_joule']:.1f} bit/J "
                                    f"(flown {100 * s['ee_flown_vs_planned']:+.2f} %)"))
+    if s.get("path_phase_s") is not None:
+        rows.append(("path phase", f"{s['path_phase_s']:.2f} s (first to last path waypoint)"))
+    if s.get("max_deviation_m") is not None:
+        rows.append(("deviation", f"{s['max_deviation_m']:.2f} m (largest distance between track and plan)"))
     rows += [("take-off", f"{s['takeoff_time_s']:.2f} s, {s['takeoff_energy_j']:.0f} J"),
              ("return and landing", f"{s['landing_time_s']:.2f} s, {s['landing_energy_j']:.0f} J")]
     width = max(len(k) for k, _ in rows)

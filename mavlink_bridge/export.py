@@ -26,6 +26,7 @@ from pathlib import Path
 from typing import TextIO
 
 from mavlink_bridge.errors import MissionOptionError
+from mavlink_bridge.flight import FlightRequest, describe_prediction, flight_model
 from mavlink_bridge.formats import FORMATS, mission_format, write_mission
 from mavlink_bridge.geodesy import DEFAULT_HOME, Home, parse_home
 from mavlink_bridge.mission import END_ACTIONS, ExportReport, plan_to_mission
@@ -36,25 +37,41 @@ from planner.plan import Plan, write_atomic
 
 
 def export_mission(plan: Plan, path: str | Path, fmt: str | None = None, home: Home | None = None,
-                   tolerance_m: float = 1.0, vehicle: str = DEFAULT_VEHICLE, end: str = "rtl") -> ExportReport:
+                   tolerance_m: float | None = None, vehicle: str = DEFAULT_VEHICLE, end: str = "rtl",
+                   max_deviation_m: float = 2.5, max_time_error: float = 0.03) -> ExportReport:
     """Write `plan` as a mission to `path`, and the vehicle's parameter file beside it.
 
     fmt: ``waypoints`` or ``plan`` (from the suffix of `path` when None). home: the geodetic
-    point of the plan's origin (DEFAULT_HOME when None). tolerance_m: position bound of the
-    compression, m. vehicle: a profile name (mavlink_bridge.profiles.PROFILES). end: ``rtl`` or
-    ``land``. Nothing is written when the plan breaks a limit (MissionLimitError) or an option
-    is wrong (MissionOptionError). Returns the report, with the files written.
+    point of the plan's origin (DEFAULT_HOME when None). vehicle: a profile name
+    (mavlink_bridge.profiles.PROFILES). end: ``rtl`` or ``land``.
+
+    When a flight model is registered for the profile (mavlink_bridge.flight; `sim` models
+    ArduCopter), it chooses the mission and the parameters by flying candidates, so that the
+    predicted path phase is within `max_time_error` (fraction) of the plan and the track within
+    `max_deviation_m` (m) of the planned positions; tolerance_m then fixes the merge tolerance
+    (None: the model tries several). Otherwise the mission is the plain compression with
+    tolerance_m (None: 1 m). Nothing is written when the plan breaks a limit (MissionLimitError)
+    or an option is wrong (MissionOptionError). Returns the report, with the files written and
+    the prediction.
     """
     profile = get_profile(vehicle)
     path = Path(path)
     kind = mission_format(path, fmt)
-    mission, report = plan_to_mission(plan, home, tolerance_m=tolerance_m, profile=profile, end=end)
+    model = flight_model(profile.name)
+    if model is not None:
+        choice = model(FlightRequest(plan, home, end, tolerance_m, max_deviation_m, max_time_error))
+        mission, report = choice.mission, choice.report
+    else:
+        tolerance_m = 1.0 if tolerance_m is None else tolerance_m
+        mission, report = plan_to_mission(plan, home, tolerance_m=tolerance_m, profile=profile, end=end)
     written = [write_mission(mission, path, kind, firmware_type=profile.firmware_type)]
     param_file = parameter_path(profile, path)
     if param_file is not None:
         comment = (f"{profile.name} parameters for {path.name}, written by uav-ee-planner's export:\n"
                    f"commanded speeds {report.min_speed_mps:g}..{report.max_speed_mps:g} m/s, "
-                   f"tolerance {tolerance_m:g} m")
+                   f"{report.encoding}, tolerance {report.tolerance_m:g} m")
+        if report.prediction:
+            comment += "\npredicted: " + describe_prediction(report.prediction)
         write_atomic(param_file, format_parameter_file(profile, report.parameters, comment))
         written.append(param_file)
     return _with_files(report, written)
@@ -79,8 +96,15 @@ def add_export_arguments(parser: argparse.ArgumentParser, json_flag: bool = True
                    help=f"home point in degrees, degrees, metres AMSL; write --home=LAT,LON,ALT when LAT is "
                         f"negative (default: ArduPilot SITL's CMAC, "
                         f"{DEFAULT_HOME.lat_deg},{DEFAULT_HOME.lon_deg},{DEFAULT_HOME.alt_m:g})")
-    g.add_argument("--tolerance-m", type=float, default=1.0, metavar="X",
-                   help="how far the mission path may stray from the plan, m (default: 1)")
+    g.add_argument("--tolerance-m", type=float, default=None, metavar="X",
+                   help="merge tolerance: how far the mission's legs may stray from the plan, m (default: 1; "
+                        "for --vehicle arducopter, chosen by flying candidates on its model)")
+    g.add_argument("--max-deviation-m", type=float, default=2.5, metavar="D",
+                   help="with a flight model (arducopter): the largest distance the predicted track may keep "
+                        "from the planned positions, m (default 2.5)")
+    g.add_argument("--max-time-error", type=float, default=3.0, metavar="PERCENT",
+                   help="with a flight model (arducopter): how far the predicted path phase may be from the "
+                        "plan's duration, %% (default 3)")
     g.add_argument("--vehicle", choices=sorted(PROFILES), default=DEFAULT_VEHICLE,
                    help=f"autopilot profile to check limits against and write parameters for "
                         f"(default: {DEFAULT_VEHICLE}, any MAVLink multicopter with limits from the plan)")
@@ -103,8 +127,12 @@ def format_report(report: ExportReport) -> str:
         ("position error", f"{report.max_position_error_m:.3f} m (bound {report.tolerance_m:g} m)"),
         ("timing error", f"{report.max_timing_error_s:.2f} s (bound {report.timing_tolerance_s:g} s per leg)"),
         ("duration", f"{report.mission_duration_s:.1f} s (plan {report.plan_duration_s:g} s)"),
+        ("encoding", f"{report.encoding}, tolerance {report.tolerance_m:g} m"),
+        ("predicted flight", describe_prediction(report.prediction)),
         ("files", ", ".join(report.files)),
     ]
+    if report.parameters:
+        rows.insert(-1, ("parameters", ", ".join(f"{k} {v:g}" for k, v in report.parameters.items())))
     width = max(len(k) for k, _ in rows)
     return "\n".join(f"{k:<{width}}  {v}" for k, v in rows)
 
@@ -114,9 +142,13 @@ def check_export_options(args: argparse.Namespace) -> None:
     if getattr(args, "home", None) is not None:
         parse_home(args.home)
     mission_format(args.mission, getattr(args, "format", None))
-    tol = getattr(args, "tolerance_m", 1.0)
-    if not (isinstance(tol, (int, float)) and math.isfinite(tol) and tol > 0):
+    tol = getattr(args, "tolerance_m", None)
+    if tol is not None and not (isinstance(tol, (int, float)) and math.isfinite(tol) and tol > 0):
         raise MissionOptionError(f"--tolerance-m: must be a positive number of metres, got {tol!r}")
+    for name, value in (("--max-deviation-m", getattr(args, "max_deviation_m", 2.5)),
+                        ("--max-time-error", getattr(args, "max_time_error", 3.0))):
+        if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+            raise MissionOptionError(f"{name}: must be a positive number, got {value!r}")
     folder = Path(args.mission).parent
     if not folder.is_dir():
         raise MissionOptionError(f"--mission: folder {str(folder)!r} does not exist")
@@ -144,16 +176,41 @@ def run_export(args: argparse.Namespace, plan: Plan, out: TextIO | None = None, 
         check_export_options(args)
         home = parse_home(args.home) if getattr(args, "home", None) is not None else None
         report = export_mission(plan, args.mission, fmt=getattr(args, "format", None), home=home,
-                                tolerance_m=getattr(args, "tolerance_m", 1.0),
-                                vehicle=getattr(args, "vehicle", DEFAULT_VEHICLE), end=getattr(args, "end", "rtl"))
+                                tolerance_m=getattr(args, "tolerance_m", None),
+                                vehicle=getattr(args, "vehicle", DEFAULT_VEHICLE), end=getattr(args, "end", "rtl"),
+                                max_deviation_m=getattr(args, "max_deviation_m", 2.5),
+                                max_time_error=getattr(args, "max_time_error", 3.0) / 100.0)
     except MissionOptionError as exc:
         print(f"{type(exc).__name__}: {exc}", file=err)
         return 2
     except PlannerError as exc:
         print(f"{type(exc).__name__}: {exc}", file=err)
         return 1
+    pred = report.prediction
+    if pred and not pred.get("met", True):
+        print(f"warning: no mission met the bounds on the {report.vehicle} model; this one comes closest: "
+              f"{pred.get('advice', '')}", file=err)
+    note = stock_arducopter_note(report)
+    if note:
+        print(note, file=err)
     if getattr(args, "json", False):
         print(json.dumps(report.to_dict(), indent=1, allow_nan=False), file=out)
     else:
         print(format_report(report), file=out)
     return 0
+
+
+#: What a stock ArduCopter can be commanded (WPNAV_SPEED's range) and the cruise its default
+#: ANGLE_MAX of 30 deg holds on a quad (about 10 m/s on ArduPilot SITL's), m/s.
+ARDUCOPTER_SPEED_MAX_MPS = 20.0
+ARDUCOPTER_STOCK_CRUISE_MPS = 10.0
+
+
+def stock_arducopter_note(report: ExportReport) -> str | None:
+    """A one-line note when a generic export commands more than a stock ArduCopter can fly."""
+    if report.vehicle != "generic" or report.max_speed_mps <= ARDUCOPTER_STOCK_CRUISE_MPS * 1.05:
+        return None
+    return (f"note: this mission commands up to {report.max_speed_mps:g} m/s; a stock ArduCopter cannot fly it "
+            f"(WPNAV_SPEED tops out at {ARDUCOPTER_SPEED_MAX_MPS:g} m/s, ANGLE_MAX 30 deg holds about "
+            f"{ARDUCOPTER_STOCK_CRUISE_MPS:g} m/s): for an ArduCopter, plan with --scenario stock-multicopter "
+            f"and export with --vehicle arducopter")

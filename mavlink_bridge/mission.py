@@ -63,9 +63,15 @@ COMMAND_FRAME = mavlink.MAV_FRAME_MISSION
 HOME_FRAME = mavlink.MAV_FRAME_GLOBAL
 
 END_ACTIONS = {"rtl": mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH, "land": mavlink.MAV_CMD_NAV_LAND}
+#: The commands of the path: straight-line and spline waypoints.
+PATH_COMMANDS = (mavlink.MAV_CMD_NAV_WAYPOINT, mavlink.MAV_CMD_NAV_SPLINE_WAYPOINT)
 
 #: Shortest stay within tolerance that becomes a hold, s.
 MIN_HOVER_S = 1.0
+#: Largest spread (m) of the points of a hover: a hover is the vehicle staying put, so its radius
+#: does not grow with the path tolerance (with it, at 10 m/s and a 5 m tolerance, any two slots
+#: would count as a hover and become a 1 s hold).
+HOVER_RADIUS_M = 1.0
 #: Resolution of commanded speeds, m/s.
 SPEED_RESOLUTION_MPS = 0.01
 #: Decimal places kept for latitude/longitude (1e-9 deg is 0.1 mm) and altitude (mm), so a
@@ -137,8 +143,8 @@ class Mission:
 
     @property
     def nav_waypoints(self) -> tuple[MissionItem, ...]:
-        """The MAV_CMD_NAV_WAYPOINT items after home, in order."""
-        return tuple(it for it in self.items[1:] if it.command == mavlink.MAV_CMD_NAV_WAYPOINT)
+        """The path's waypoints after home (MAV_CMD_NAV_WAYPOINT and NAV_SPLINE_WAYPOINT), in order."""
+        return tuple(it for it in self.items[1:] if it.command in PATH_COMMANDS)
 
     @property
     def speeds_mps(self) -> tuple[float, ...]:
@@ -171,7 +177,7 @@ class Mission:
         for it in self.items[1:]:
             if it.command == mavlink.MAV_CMD_DO_CHANGE_SPEED and it.param2 > 0:
                 speed = it.param2
-            elif it.command == mavlink.MAV_CMD_NAV_WAYPOINT:
+            elif it.command in PATH_COMMANDS:  # a spline's ideal path is its chord
                 p = next(local)
                 if pos is None:
                     clock = 0.0
@@ -228,6 +234,10 @@ class ExportReport:
     mission_duration_s: float
     parameters: dict[str, float] = field(default_factory=dict)
     files: tuple[str, ...] = ()
+    encoding: str = "chords"  # how the path is encoded: chords, straddled chords or splines
+    #: The flight a model of the autopilot predicts for this mission (empty without one), see
+    #: mavlink_bridge.flight: path_phase_s, plan_s, deviation_m, ee_flown_bits_per_joule, ...
+    prediction: dict[str, Any] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
@@ -253,7 +263,8 @@ class _Node:
 
 
 def _hover_spans(q: np.ndarray, dt: float, tolerance_m: float) -> list[_Node]:
-    """Maximal runs q[i..j] lasting >= MIN_HOVER_S whose points stay within tolerance of their mean."""
+    """Maximal runs q[i..j] lasting >= MIN_HOVER_S whose points stay within min(tolerance, HOVER_RADIUS_M) of their mean."""
+    tolerance_m = min(tolerance_m, HOVER_RADIUS_M)
     n = len(q)
     spans, i = [], 0
     while i < n - 1:
@@ -315,6 +326,66 @@ def _compress(q: np.ndarray, dt: float, tolerance_m: float, timing_s: float) -> 
     return nodes
 
 
+def _straddle(nodes: list[_Node], q: np.ndarray, rounds: int = 3) -> list[_Node]:
+    """The nodes moved so that the polygon straddles the planned curve: the smallest largest distance
+    of any planned point from the polygon, the polygon's breakpoints kept.
+
+    A chord between two planned points on a curve lies inside it by up to the tolerance (its
+    sagitta); letting the corners move outward halves that error on a steady curve. For fixed feet
+    (each planned point q[k] against the point (1 - u_k) V_a + u_k V_b of its leg, u_k its
+    projection) the largest distance is convex in the corners V: a second-order cone programme
+    (Clarabel), solved again after the feet are projected anew, `rounds` times. The first and the
+    last node and hovers stay where they are.
+    """
+    import clarabel
+    import scipy.sparse as sp
+
+    free = [j for j in range(1, len(nodes) - 1) if not nodes[j].is_hover]
+    if not free:
+        return nodes
+    col = {j: 2 * i for i, j in enumerate(free)}  # V_j at columns col[j], col[j] + 1; t last
+    nv = 2 * len(free) + 1
+    V = np.array([n.position for n in nodes], dtype=float)
+    for _ in range(rounds):
+        rows, cols, vals, b = [], [], [], []
+        row = 0
+        for j in range(len(nodes) - 1):
+            a, c = nodes[j], nodes[j + 1]
+            pts = q[a.depart:c.arrive + 1]
+            d = V[j + 1] - V[j]
+            l2 = float(d @ d)
+            u = np.clip((pts - V[j]) @ d / l2, 0.0, 1.0) if l2 > 1e-12 else np.zeros(len(pts))
+            for k, (pt, uk) in enumerate(zip(pts, u)):
+                # s = [t; q - (1-u) V_j - u V_{j+1}] in SOC(3), s = b - A x.
+                rows.append(row)
+                cols.append(nv - 1)
+                vals.append(-1.0)
+                rhs = pt.copy()
+                for node_j, w in ((j, 1.0 - uk), (j + 1, uk)):
+                    if node_j in col and w != 0.0:
+                        for axis in (0, 1):
+                            rows.append(row + 1 + axis)
+                            cols.append(col[node_j] + axis)
+                            vals.append(w)
+                    else:
+                        rhs = rhs - w * V[node_j]
+                b.extend([0.0, rhs[0], rhs[1]])
+                row += 3
+        A = sp.csc_matrix((vals, (rows, cols)), shape=(row, nv))
+        c_obj = np.zeros(nv)
+        c_obj[-1] = 1.0
+        settings = clarabel.DefaultSettings()
+        settings.verbose = False
+        sol = clarabel.DefaultSolver(sp.csc_matrix((nv, nv)), c_obj, A, np.array(b),
+                                     [clarabel.SecondOrderConeT(3)] * (row // 3), settings).solve()
+        if str(sol.status) not in ("Solved", "AlmostSolved"):
+            return nodes  # keep the chords: never worse than the compression's own bound
+        x = np.asarray(sol.x)
+        for j in free:
+            V[j] = x[col[j]:col[j] + 2]
+    return [n if j not in col else _Node(n.arrive, n.depart, V[j].copy()) for j, n in enumerate(nodes)]
+
+
 # ----------------------------------------------------------------------------------------------
 # Plan -> mission.
 
@@ -374,8 +445,13 @@ def _schedule(nodes: list[_Node], dt: float, prof: VehicleProfile, timing_s: flo
     return steps, legs
 
 
-def _check_plan_limits(plan: Plan, profile: VehicleProfile, cap_mps: float) -> None:
-    """Refuse a plan whose slot speeds or accelerations exceed the profile's limits."""
+def check_plan_limits(plan: Plan, profile: VehicleProfile, cap_mps: float | None = None) -> None:
+    """Refuse a plan whose slot speeds or accelerations exceed the profile's limits (MissionLimitError).
+
+    cap_mps: the speed limit, default the profile's, else the plan's max_speed_mps.
+    """
+    if cap_mps is None:
+        cap_mps = profile.max_speed_mps if profile.max_speed_mps is not None else plan.scenario.max_speed_mps
     speeds = np.linalg.norm(plan.velocities_mps, axis=1)
     over = np.flatnonzero(speeds > cap_mps * (1 + 1e-9) + 1e-9)
     if over.size:
@@ -396,13 +472,17 @@ def _check_plan_limits(plan: Plan, profile: VehicleProfile, cap_mps: float) -> N
 
 def plan_to_mission(plan: Plan, home: Home | None = None, tolerance_m: float = 1.0,
                     profile: str | VehicleProfile = DEFAULT_VEHICLE, end: str = "rtl",
-                    timing_tolerance_s: float | None = None) -> tuple[Mission, ExportReport]:
+                    timing_tolerance_s: float | None = None, straddle: bool = False,
+                    splines: bool = False) -> tuple[Mission, ExportReport]:
     """The mission that flies `plan` from `home`, and a report of its size and achieved errors.
 
     home: the geodetic point of the plan's local origin (DEFAULT_HOME, ArduPilot SITL's CMAC,
     when None). tolerance_m: the position bound of the compression, m. profile: a
     VehicleProfile or its name (``generic``, ``arducopter``, ``px4``). end: ``rtl`` or ``land``.
     timing_tolerance_s: the timing bound of the compression, s, default max(1 s, slot_s).
+    straddle: move the corners so the polygon straddles the planned curve (`_straddle`: about
+    half the chords' error), instead of chords through planned points. splines: path waypoints as MAV_CMD_NAV_SPLINE_WAYPOINT
+    (the first, the last and hovers stay NAV_WAYPOINT).
 
     Raises MissionLimitError naming the slot, the limit and what to do when a slot's speed or
     acceleration, or the number of items, exceeds the profile's limits; MissionOptionError for
@@ -420,13 +500,15 @@ def plan_to_mission(plan: Plan, home: Home | None = None, tolerance_m: float = 1
     if not (math.isfinite(timing_s) and timing_s > 0):
         raise MissionOptionError(f"timing_tolerance_s: must be a positive number of seconds, got {timing_tolerance_s!r}")
     cap = prof.max_speed_mps if prof.max_speed_mps is not None else sc.max_speed_mps
-    _check_plan_limits(plan, prof, cap)
+    check_plan_limits(plan, prof, cap)
     # Catching up after a rounded hold never commands more than the plan's own Vmax either.
     top = math.floor(min(cap, sc.max_speed_mps) / SPEED_RESOLUTION_MPS + 1e-9) * SPEED_RESOLUTION_MPS
 
     q = np.asarray(plan.positions_m, dtype=float)
     n_slots = len(q) - 1
     nodes = _compress(q, dt, tolerance_m, timing_s)
+    if straddle:
+        nodes = _straddle(nodes, q)
     alt = round(float(sc.altitude_m), ALT_DECIMALS)
 
     points = np.array([node.position for node in nodes])
@@ -452,8 +534,10 @@ def plan_to_mission(plan: Plan, home: Home | None = None, tolerance_m: float = 1
             add(step.node.arrive, frame=COMMAND_FRAME, command=mavlink.MAV_CMD_DO_CHANGE_SPEED,
                 param1=float(mavlink.SPEED_TYPE_GROUNDSPEED), param2=step.speed_mps, param3=-1.0)
         lat, lon = latlon[id(step.node)]
-        add(step.node.arrive, frame=NAV_FRAME, command=mavlink.MAV_CMD_NAV_WAYPOINT, param1=step.hold_s,
-            param4=prof.waypoint_yaw_deg, x=lat, y=lon, z=alt)
+        spline = splines and step is not steps[0] and step is not steps[-1] and step.hold_s == 0
+        add(step.node.arrive, frame=NAV_FRAME,
+            command=mavlink.MAV_CMD_NAV_SPLINE_WAYPOINT if spline else mavlink.MAV_CMD_NAV_WAYPOINT,
+            param1=step.hold_s, param4=prof.waypoint_yaw_deg, x=lat, y=lon, z=alt)
     last_lat, last_lon = latlon[id(steps[-1].node)]
     if end == "land":
         add(n_slots, frame=NAV_FRAME, command=END_ACTIONS[end], x=last_lat, y=last_lon, z=0.0)
@@ -468,7 +552,8 @@ def plan_to_mission(plan: Plan, home: Home | None = None, tolerance_m: float = 1
 
     mission = Mission(home, tuple(items))
     report = _measure(plan, mission, prof, tolerance_m, timing_s, legs, n_slots)
-    return mission, report
+    encoding = "splines" if splines else ("straddled chords" if straddle else "chords")
+    return mission, dataclasses.replace(report, encoding=encoding)
 
 
 # ----------------------------------------------------------------------------------------------

@@ -110,7 +110,10 @@ def test_export_with_no_options_succeeds_on_the_paper_plan(paper_plan, tmp_path)
     """`planner export --mission out.waypoints` with nothing else: generic profile, CMAC home."""
     assert DEFAULT_VEHICLE == "generic"
     code, out, err = run(parse("--mission", str(tmp_path / "out.waypoints")), paper_plan)
-    assert (code, err) == (0, "")
+    assert code == 0
+    # One line says a stock ArduCopter cannot fly it, and what to do instead.
+    assert err.count("\n") == 1 and err.startswith("note:") and "--vehicle arducopter" in err
+    assert "--scenario stock-multicopter" in err
     for word in ("items", "speed changes", "hold spans", "longest leg", "position error", "timing error", "files"):
         assert word in out
     assert str(tmp_path / "out.waypoints") in out
@@ -160,8 +163,12 @@ def test_arducopter_export_writes_a_parm_file(stock_plan, tmp_path):
         if line and not line.startswith("#"):
             name, value = line.split()
             values[name] = float(value)
-    assert set(values) == {"WPNAV_SPEED", "WPNAV_ACCEL", "WPNAV_RADIUS", "ANGLE_MAX"}
+    assert set(values) == {"WPNAV_SPEED", "WPNAV_ACCEL", "WPNAV_JERK", "WPNAV_RADIUS", "ANGLE_MAX"}
     assert values == report.parameters
+    # The ArduCopter model chose the mission: its prediction is in the report and the file.
+    pred = report.prediction
+    assert pred["model"].startswith("ArduCopter model") and pred["candidates"] >= 3
+    assert "predicted: path phase" in parm.read_text()
     m = load_mission(tmp_path / "stock.waypoints")
     assert values["WPNAV_SPEED"] >= 100 * max(m.speeds_mps)
     assert m.items[-1].command == mavlink.MAV_CMD_NAV_LAND

@@ -30,6 +30,8 @@ def _replay_table(res: dict) -> str:
                             + (f", planned {res['planned_time_s']:g} s)" if "planned_time_s" in res else ")")),
             ("energy", f"{res['energy_j']:.0f} J (mission {res['mission_energy_j']:.0f} J"
                        + (f", planned {res['planned_energy_j']:.0f} J)" if "planned_energy_j" in res else ")")),
+            ("vehicle", f"{res['vehicle']}" + (f" ({res['vehicle_parameters']})" if res.get("vehicle_parameters") else "")),
+            ("path phase", f"{res['path_phase_s']:.2f} s (first to last path waypoint)"),
             ("acceleration limit", f"{res['accel_mps2']:g} m/s^2 ({res['accel_source']})")]
     if "ee_planned_bits_per_joule" in res:
         ee_p, ee_f = res["ee_planned_bits_per_joule"], res["ee_flown_bits_per_joule"]
@@ -95,11 +97,47 @@ def _read_scenario(args):
     return src.scenario, Attachment(src.name, "application/toml", src.data)
 
 
+def _vehicle(args, mission_path: Path):
+    """The vehicle the CLI options describe: ArduCopter's model (with MISSION.parm beside the mission,
+    --params and --param) or the ideal vehicle; and a line saying where its parameters came from."""
+    from sim.arducopter import ArduCopterConfig, ArduCopterParams
+    from sim.vehicle import VehicleConfig
+
+    if args.vehicle == "ideal":
+        if args.param or args.params:
+            raise SimOptionError("--param/--params: set the ArduCopter model's parameters; the ideal vehicle takes "
+                                 "--accel, --radius and --speed")
+        cfg = VehicleConfig(rate_hz=args.rate, accept_radius_m=2.0 if args.radius is None else args.radius,
+                            default_speed_mps=10.0 if args.speed is None else args.speed).check()
+        return cfg, "ideal vehicle"
+    params, source = ArduCopterParams(), "ArduCopter defaults"
+    beside = mission_path.with_suffix(".parm")
+    parm = Path(args.params) if args.params else (beside if beside.is_file() else None)
+    if parm is not None:
+        params, ignored = ArduCopterParams.from_file(parm, params)
+        source = f"{parm.name}" + (f" ({len(ignored)} parameters the model does not read)" if ignored else "")
+    changes = {}
+    for text in args.param or ():
+        name, sep, value = text.partition("=")
+        try:
+            changes[name.strip()] = float(value)
+        except ValueError:
+            raise SimOptionError(f"--param: expected NAME=VALUE with a number, got {text!r}") from None
+        if not sep:
+            raise SimOptionError(f"--param: expected NAME=VALUE, got {text!r}")
+    for option, name, scale in (("radius", "WPNAV_RADIUS", 100.0), ("speed", "WPNAV_SPEED", 100.0)):
+        if getattr(args, option) is not None:
+            changes.setdefault(name, getattr(args, option) * scale)
+    if changes:
+        params = params.with_values(changes)
+        source += ", " + ", ".join(f"{k}={v:g}" for k, v in changes.items())
+    return ArduCopterConfig(params, rate_hz=args.rate).check(), source
+
+
 def cmd_replay(args) -> int:
     from planner.plan import read_plan
     from sim.log import Attachment, write_log
     from sim.replay import replay
-    from sim.vehicle import VehicleConfig
 
     out = Path(args.mcap)
     if not out.parent.is_dir():
@@ -109,8 +147,8 @@ def cmd_replay(args) -> int:
     origin = args.time_origin if args.time_origin is not None else time.time_ns() // 1_000_000_000 * 1_000_000_000
     if origin <= 0:
         raise SimOptionError(f"--time-origin: expected positive UNIX nanoseconds, got {origin!r}")
-    cfg = VehicleConfig(rate_hz=args.rate, accept_radius_m=args.radius, default_speed_mps=args.speed).check()
     mission_path = Path(args.mission)
+    cfg, vehicle_source = _vehicle(args, mission_path)
     mission_bytes, mission = _read_mission(mission_path)
     plan = plan_att = None
     if args.plan:
@@ -123,6 +161,7 @@ def cmd_replay(args) -> int:
     res = write_log(r, out, origin, Attachment(mission_path.name, media, mission_bytes), plan_att,
                     scenario=scenario_att)
     res["mcap"] = str(out)
+    res["vehicle_parameters"] = vehicle_source
     if args.json:
         print(json.dumps(res, indent=1, allow_nan=False))
     else:
@@ -131,10 +170,29 @@ def cmd_replay(args) -> int:
 
 
 def cmd_review(args) -> int:
-    from sim.review import format_summary, make_plots, read_log, summarise_log
+    from sim.review import format_summary, make_plots, read_log, read_telemetry, summarise_log
 
-    log = read_log(args.log)
+    if Path(args.log).suffix.lower() == ".tlog":
+        from planner.params import load_scenario
+        from planner.plan import load_plan
+
+        if not (args.plan or args.scenario):
+            raise SimOptionError("review of a .tlog: give --plan (planned vs flown) or --scenario (users and link)")
+        plan = load_plan(args.plan) if args.plan else None
+        scenario = load_scenario(args.scenario) if args.scenario else None
+        mission = _read_mission(Path(args.mission))[1] if args.mission else None
+        log = read_telemetry(args.log, plan, scenario, mission)
+    else:
+        if args.plan or args.scenario or args.mission:
+            raise SimOptionError("--plan/--scenario/--mission: for a .tlog; a sim replay log carries its own")
+        log = read_log(args.log)
     s = summarise_log(log)
+    if "results" in log and "ee_planned_bits_per_joule" in log["results"]:
+        res = log["results"]
+        s["ee_planned_bits_per_joule"] = res["ee_planned_bits_per_joule"]
+        s["ee_flown_vs_planned"] = s["ee_flown_bits_per_joule"] / res["ee_planned_bits_per_joule"] - 1.0
+        s["path_phase_s"] = res.get("path_phase_s")
+        s["max_deviation_m"] = res.get("max_deviation_m")
     if args.plots:
         folder = Path(args.plots)
         if folder.exists() and not folder.is_dir():
@@ -153,13 +211,12 @@ def cmd_stream(args) -> int:
     from mavlink_bridge.link import open_link, setup_signing
     from planner.plan import read_plan
     from sim.stream import COMPONENT_ID, SYSTEM_ID, FlightSettings, StreamVehicle, bind_towards
-    from sim.vehicle import VehicleConfig
 
     out = Path(args.mcap) if args.mcap else None
     if out is not None and (not out.parent.is_dir() or out.suffix.lower() != ".mcap"):
         raise SimOptionError(f"--mcap: expected a .mcap file in an existing folder, got {args.mcap!r}")
-    cfg = VehicleConfig(rate_hz=args.rate, accept_radius_m=args.radius, default_speed_mps=args.speed).check()
     mission_path = Path(args.mission)
+    cfg, _ = _vehicle(args, mission_path)
     mission_bytes, mission = _read_mission(mission_path)
     plan = plan_bytes = None
     if args.plan:
@@ -205,6 +262,26 @@ def cmd_stream(args) -> int:
     return code
 
 
+def _vehicle_arguments(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("vehicle")
+    g.add_argument("--vehicle", choices=("arducopter", "ideal"), default="arducopter",
+                   help="arducopter (default): a model of ArduCopter's waypoint controller, as a real one flies the "
+                        "mission; ideal: the plan's kinematics, what the plan could be")
+    g.add_argument("--params", metavar="FILE", default=None,
+                   help="ArduPilot parameter file for the arducopter model (default: MISSION.parm beside the "
+                        "mission, if there is one; then ArduCopter's defaults)")
+    g.add_argument("--param", action="append", metavar="NAME=VALUE",
+                   help="set one ArduCopter parameter, in its own units (repeatable; e.g. --param WPNAV_ACCEL=500)")
+    g.add_argument("--rate", type=float, default=50.0, help="simulation and log rate, Hz (default: 50)")
+    g.add_argument("--accel", type=float, default=None,
+                   help="horizontal acceleration limit, m/s^2 (arducopter: sets WPNAV_ACCEL; ideal: default the "
+                        "scenario's max_accel_mps2, else with --plan the plan's peak |a|, else 2.5)")
+    g.add_argument("--radius", type=float, default=None,
+                   help="waypoint radius, m (WPNAV_RADIUS; default 2)")
+    g.add_argument("--speed", type=float, default=None,
+                   help="speed before any DO_CHANGE_SPEED and for RTL, m/s (WPNAV_SPEED; default 10)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="sim", description="Kinematic replay of MAVLink missions into MCAP flight logs.")
     sub = p.add_subparsers(dest="command", required=True)
@@ -214,19 +291,17 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--scenario", help="scenario for users, airframe and link: a built-in name (paper, "
                                       "stock-multicopter) or a TOML file (default: the plan's, else paper)")
     r.add_argument("--mcap", required=True, help="flight log to write (.mcap)")
-    r.add_argument("--rate", type=float, default=50.0, help="simulation and log rate, Hz (default: 50)")
-    r.add_argument("--accel", type=float, default=None,
-                   help="horizontal acceleration limit, m/s^2 (default: the scenario's max_accel_mps2; else with "
-                        "--plan the plan's peak |a| (5.23 for the paper's plan); else 2.5, WPNAV_ACCEL)")
-    r.add_argument("--radius", type=float, default=2.0, help="waypoint acceptance radius, m (WPNAV_RADIUS; default 2)")
-    r.add_argument("--speed", type=float, default=10.0,
-                   help="speed before any DO_CHANGE_SPEED and for RTL, m/s (WPNAV_SPEED; default 10)")
+    _vehicle_arguments(r)
     r.add_argument("--time-origin", type=int, default=None, metavar="UNIX_NS",
                    help="UNIX time of the first step, ns (default: now, whole seconds)")
     r.add_argument("--json", action="store_true", help="print the results as JSON")
     r.set_defaults(func=cmd_replay)
-    v = sub.add_parser("review", help="summary and plots of a flight log")
-    v.add_argument("log", help="flight log (.mcap) written by sim replay")
+    v = sub.add_parser("review", help="summary and plots of a flight log, simulated (.mcap) or real (.tlog)")
+    v.add_argument("log", help="flight log: .mcap written by sim replay or sim stream, or a MAVLink telemetry "
+                               "log (.tlog, as MAVProxy and SITL write)")
+    v.add_argument("--plan", help=".tlog: the plan flown (planned vs flown EE, its schedule served)")
+    v.add_argument("--scenario", help=".tlog: users, airframe and link (default: the plan's)")
+    v.add_argument("--mission", help=".tlog: the mission flown (its first and last waypoints bound the mission phase)")
     v.add_argument("--plots", metavar="DIR", help="write track.png, power.png and snr.png here")
     v.add_argument("--json", action="store_true", help="print the summary as JSON")
     v.set_defaults(func=cmd_review)
@@ -248,10 +323,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="accept mission uploads while flying (the new mission restarts from home)")
     s.add_argument("--wait-for-start", action="store_true",
                    help="wait on the ground for arm and MISSION_START (default: start the mission at once)")
-    s.add_argument("--rate", type=float, default=50.0, help="simulation rate, Hz (default: 50)")
-    s.add_argument("--accel", type=float, default=None, help="horizontal acceleration limit, m/s^2 (as sim replay)")
-    s.add_argument("--radius", type=float, default=2.0, help="waypoint acceptance radius, m (default 2)")
-    s.add_argument("--speed", type=float, default=10.0, help="speed before any DO_CHANGE_SPEED, m/s (default 10)")
+    _vehicle_arguments(s)
     s.set_defaults(func=cmd_stream)
     return p
 

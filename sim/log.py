@@ -253,7 +253,7 @@ def run_metadata(r: Replay, origin_ns: int, n_steps: int, mission: Attachment | 
         "home": [r.mission.home.lat_deg, r.mission.home.lon_deg, r.mission.home.alt_m],
         "users_m": [list(u) for u in r.scenario.users_m],
         "accel_mps2": cfg.accel_mps2, "accel_source": r.accel_source,
-        "vehicle_config": {k: v for k, v in cfg.__dict__.items()},
+        "vehicle_config": cfg.describe(),
         "power_model": "planner.power.propulsion_power gpecm (horizontal v, a) + climb W*max(v_z, 0)",
         "schedule": "plan, mapped by mission progress" if r.plan is not None else "best for the flown path (LP)",
         "end_action": r.flight.end_action,

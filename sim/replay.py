@@ -115,6 +115,36 @@ def _segment_distance(points: np.ndarray, path: np.ndarray, near: np.ndarray, ha
     return np.min(np.linalg.norm(rel - u[..., None] * d[j], axis=-1), axis=1)
 
 
+def max_deviation_m(track: np.ndarray, path: np.ndarray, chunk: int = 256) -> float:
+    """The largest distance between a flown track (n, 2) and a planned path q[0..N] (M, 2), both ways, m.
+
+    Every track point to the nearest segment of the path, and every planned position to the
+    nearest segment of the track (a corner the vehicle cut far inside, or a point it never came
+    near, counts as well as a point it strayed to).
+    """
+    def one_way(points: np.ndarray, line: np.ndarray) -> float:
+        if len(points) == 0 or len(line) == 0:
+            return 0.0
+        if len(line) == 1:
+            return float(np.max(np.linalg.norm(points - line[0], axis=1)))
+        a, d = line[:-1], np.diff(line, axis=0)
+        dd = np.maximum(np.einsum("ij,ij->i", d, d), 1e-18)
+        worst = 0.0
+        for i in range(0, len(points), chunk):
+            p = points[i:i + chunk, None, :]
+            u = np.clip(np.einsum("nmj,mj->nm", p - a[None], d) / dd[None], 0.0, 1.0)
+            dist = np.linalg.norm(p - (a[None] + u[..., None] * d[None]), axis=-1)
+            worst = max(worst, float(np.max(np.min(dist, axis=1))))
+        return worst
+
+    track = np.asarray(track, dtype=float)
+    path = np.asarray(path, dtype=float)
+    thin = track[:: max(1, len(track) // 4000)]  # every step to 4000 points: at most ~1 m apart
+    if len(track) and (len(thin) == 0 or not np.array_equal(thin[-1], track[-1])):
+        thin = np.vstack([thin, track[-1:]])
+    return max(one_way(thin, path), one_way(path, thin))
+
+
 def _best_schedule(flight: Flight, rate_se: np.ndarray, bin_s: float) -> np.ndarray:
     """Rounded LP schedule over the mission phase in bins of bin_s, as a user per step (-1 outside)."""
     best = np.full(flight.n_steps, -1)
@@ -133,25 +163,50 @@ def _best_schedule(flight: Flight, rate_se: np.ndarray, bin_s: float) -> np.ndar
     return best
 
 
-def replay(mission: Mission, plan: Plan | None = None, scenario: Scenario | None = None,
-           config: VehicleConfig | None = None, accel_mps2: float | None = None) -> Replay:
-    """Fly `mission` and evaluate it.
+def vehicle_config(config=None, plan: Plan | None = None, scenario: Scenario | None = None,
+                   accel_mps2: float | None = None):
+    """The vehicle to fly with and where its acceleration limit came from.
 
-    plan: the plan the mission was exported from (its schedule is served, its EE compared);
-    scenario: users, airframe and channel (default: the plan's, else the paper's); config: the
-    waypoint controller; accel_mps2: its horizontal acceleration limit, m/s^2, replacing
-    config.accel_mps2 (None: default_accel(plan, scenario)).
+    config: an ArduCopterConfig (the default: ArduCopter's waypoint controller, sim.arducopter)
+    or a VehicleConfig (the ideal vehicle, sim.vehicle). accel_mps2 replaces the acceleration
+    limit (WPNAV_ACCEL for ArduCopter); for the ideal vehicle, when None, default_accel's choice.
     """
-    sc = scenario if scenario is not None else (plan.scenario if plan is not None else load_scenario())
+    from sim.arducopter import ArduCopterConfig
+
+    config = ArduCopterConfig() if config is None else config
+    if accel_mps2 is not None and (isinstance(accel_mps2, bool) or not (isinstance(accel_mps2, (int, float))
+                                                                     and math.isfinite(accel_mps2) and accel_mps2 > 0)):
+        raise SimOptionError(f"--accel: must be a positive number of m/s^2, got {accel_mps2!r}")
+    if isinstance(config, ArduCopterConfig):
+        if accel_mps2 is None:
+            return config, "WPNAV_ACCEL"
+        params = config.params.with_values({"WPNAV_ACCEL": float(accel_mps2) * 100.0})
+        return dataclasses.replace(config, params=params), "option"
     if accel_mps2 is None:
         accel_mps2, source = default_accel(plan, scenario)
     else:
         source = "option"
-    if isinstance(accel_mps2, bool) or not (isinstance(accel_mps2, (int, float)) and math.isfinite(accel_mps2)
-                                            and accel_mps2 > 0):
-        raise SimOptionError(f"--accel: must be a positive number of m/s^2, got {accel_mps2!r}")
-    cfg = dataclasses.replace(config or VehicleConfig(), accel_mps2=float(accel_mps2))
-    flight = fly(mission, cfg)
+    return dataclasses.replace(config, accel_mps2=float(accel_mps2)), source
+
+
+def replay(mission: Mission, plan: Plan | None = None, scenario: Scenario | None = None,
+           config=None, accel_mps2: float | None = None) -> Replay:
+    """Fly `mission` and evaluate it.
+
+    plan: the plan the mission was exported from (its schedule is served, its EE compared);
+    scenario: users, airframe and link (default: the plan's, else the paper's); config: the
+    vehicle, ArduCopter's waypoint controller by default or the ideal vehicle (see
+    vehicle_config); accel_mps2: its horizontal acceleration limit, m/s^2.
+    """
+    cfg, source = vehicle_config(config, plan, scenario, accel_mps2)
+    flight = cfg.fly(mission)
+    return evaluate(flight, mission, plan, scenario, source)
+
+
+def evaluate(flight: Flight, mission: Mission, plan: Plan | None = None, scenario: Scenario | None = None,
+             accel_source: str = "") -> Replay:
+    """Power, links, schedule and results of a flight (simulated, or read from a telemetry log)."""
+    sc = scenario if scenario is not None else (plan.scenario if plan is not None else load_scenario())
     af = sc.airframe
     vel, acc = flight.velocity_mps, flight.acceleration_mps2
     power = propulsion_power(af, vel[:, :2], acc[:, :2], "gpecm")
@@ -172,9 +227,15 @@ def replay(mission: Mission, plan: Plan | None = None, scenario: Scenario | None
     else:
         scheduled = best.copy()
     r = Replay(mission, sc, flight, power, climb, total, 10.0 * np.log10(gamma), sc.channel.bandwidth_hz * se,
-               scheduled, best, plan, source)
+               scheduled, best, plan, accel_source)
     r.results = summarise(r)
     return r
+
+
+def _path_phase(f: Flight) -> float:
+    """From reaching the first path waypoint to reaching the last, s (NaN when either was not reached)."""
+    r = np.asarray(f.waypoint_reached_s, dtype=float)
+    return float(r[-1] - r[0]) if len(r) and np.isfinite(r[0]) and np.isfinite(r[-1]) else math.nan
 
 
 def _plan_slot(flight: Flight, plan: Plan) -> np.ndarray:
@@ -234,6 +295,8 @@ def summarise(r: Replay, n: int | None = None) -> dict[str, Any]:
         "accel_mps2": f.config.accel_mps2,
         "accel_source": r.accel_source,
         "rate_hz": f.config.rate_hz,
+        "vehicle": getattr(f.config, "name", "ideal"),
+        "path_phase_s": _path_phase(f),
     }
     res["max_path_error_m"] = res["max_mission_path_error_m"]
     if r.plan is not None:
@@ -283,5 +346,6 @@ def _compare_with_plan(r: Replay, n: int, bits: np.ndarray, e_flown: float, pos_
         "ee_difference_terms": terms,
         "energy_difference_j": {"speed_profile": d_speed, "acceleration": d_accel},
         "max_path_error_m": float(np.max(_segment_distance(pos_m, q, slot), initial=0.0)),
+        "max_deviation_m": max_deviation_m(pos_m, q),
         "max_tracking_error_m": float(np.max(np.linalg.norm(pos_m - q_at, axis=1), initial=0.0)),
     }

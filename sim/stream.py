@@ -77,7 +77,7 @@ from planner.plan import Plan
 from sim.errors import SimOptionError
 from sim.replay import Replay, replay
 from sim.telemetry import Battery, Telemetry, send_battery_status, send_sys_status
-from sim.vehicle import VehicleConfig
+from sim.arducopter import ArduCopterConfig
 
 mavlink = mavutil.mavlink
 
@@ -89,7 +89,7 @@ RATES_HZ = {"HEARTBEAT": 1.0, "SYS_STATUS": 1.0, "BATTERY_STATUS": 1.0, "MISSION
             "NAMED_VALUE_FLOAT": 2.0}
 #: Wall seconds the vehicle stays on the link after the flight has ended.
 LINGER_S = 3.0
-_FLYABLE_NAV = frozenset({mavlink.MAV_CMD_NAV_WAYPOINT, mavlink.MAV_CMD_NAV_TAKEOFF,
+_FLYABLE_NAV = frozenset({mavlink.MAV_CMD_NAV_WAYPOINT, mavlink.MAV_CMD_NAV_SPLINE_WAYPOINT, mavlink.MAV_CMD_NAV_TAKEOFF,
                           mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH, mavlink.MAV_CMD_NAV_LAND})
 _NAV_LAST = 95
 
@@ -101,7 +101,7 @@ class FlightSettings:
 
     plan: Plan | None = None
     scenario: Scenario | None = None
-    config: VehicleConfig = field(default_factory=VehicleConfig)
+    config: Any = field(default_factory=ArduCopterConfig)  # ArduCopterConfig or the ideal VehicleConfig
     accel_mps2: float | None = None
 
     def replay(self, mission: Mission, with_plan: bool) -> Replay:
@@ -223,7 +223,20 @@ class StreamVehicle:
             pass
 
     def _initial_params(self) -> dict[str, _Param]:
+        from sim.arducopter import ArduCopterConfig
+
         cfg = self.settings.config
+        if isinstance(cfg, ArduCopterConfig):  # the model's own parameters, settable on the ground
+            params = {
+                "BATT_CAPACITY": _Param(self.battery.capacity_mah, writable=True),  # mAh
+                "BATT_VOLT_NOM": _Param(self.battery.voltage_v),  # V
+                "SIM_RATE_HZ": _Param(cfg.rate_hz),
+                "SIM_SPEEDUP": _Param(self.speedup),
+                "SYSID_THISMAV": _Param(float(SYSTEM_ID)),
+            }
+            params.update({name: _Param(value, writable=True, ground_only=True)
+                           for name, value in sorted(cfg.params.values.items())})
+            return dict(sorted(params.items()))
         return {
             "BATT_CAPACITY": _Param(self.battery.capacity_mah, writable=True),  # mAh
             "BATT_VOLT_NOM": _Param(self.battery.voltage_v),  # V
@@ -249,7 +262,8 @@ class StreamVehicle:
             self._say(f"mission not flyable: {exc}", mavlink.MAV_SEVERITY_ERROR)
             return False
         self._replay, self._telemetry, self._original = r, Telemetry.from_replay(r), original
-        self.params["WPNAV_ACCEL"].value = r.flight.config.accel_mps2 * 100.0
+        if "WPNAV_ACCEL" in self.params:
+            self.params["WPNAV_ACCEL"].value = r.flight.config.accel_mps2 * 100.0
         self._reached = self._shown = 0
         return True
 
@@ -373,9 +387,18 @@ class StreamVehicle:
         self._send_param(name, list(self.params).index(name))
 
     def _apply_flight_param(self, name: str, value: float) -> None:
-        """WPNAV_SPEED / WPNAV_ACCEL / WPNAV_RADIUS on the ground: replay the mission with the new value."""
+        """A vehicle parameter set on the ground: replay the mission with the new value."""
+        from sim.arducopter import ArduCopterConfig
+
         s = self.settings
-        if name == "WPNAV_ACCEL":
+        if isinstance(s.config, ArduCopterConfig):
+            try:
+                new = dataclasses.replace(s, config=dataclasses.replace(
+                    s.config, params=s.config.params.with_values({name: value})))
+            except PlannerError as exc:
+                self._say(f"{name}: {exc}", mavlink.MAV_SEVERITY_WARNING)
+                return
+        elif name == "WPNAV_ACCEL":
             new = dataclasses.replace(s, accel_mps2=value / 100.0)
         else:
             field_name = "default_speed_mps" if name == "WPNAV_SPEED" else "accept_radius_m"
@@ -385,7 +408,7 @@ class StreamVehicle:
         if self.server.mission is not None and not self._set_flight(self.server.mission, self._original):
             self.settings = old
             return
-        if name != "WPNAV_ACCEL":  # WPNAV_ACCEL is read back from the replayed flight
+        if name != "WPNAV_ACCEL" or isinstance(s.config, ArduCopterConfig):  # else read back from the flight
             self.params[name].value = value
 
     def _command(self, command: int, p1: float, p2: float, now: float) -> int:

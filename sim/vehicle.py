@@ -50,7 +50,7 @@ import numpy as np
 
 from mavlink_bridge.enums import mavlink
 from mavlink_bridge.geodesy import geodetic_to_local
-from mavlink_bridge.mission import Mission
+from mavlink_bridge.mission import PATH_COMMANDS, Mission
 from sim.errors import MissionReplayError, SimOptionError
 
 
@@ -84,10 +84,19 @@ class VehicleConfig:
     corner_lateral_share: float = 0.9  # f: the share of accel_mps2 a corner may spend on turning
     grid_m: float = 0.25  # resolution of the speed profile along the path
 
+    name = "ideal"
+
     @property
     def dt_ns(self) -> int:
         """The step in integer nanoseconds (the log's clock); dt_s is derived from it."""
         return int(round(1e9 / self.rate_hz))
+
+    def fly(self, mission: Mission) -> "Flight":
+        return fly(mission, self)
+
+    def describe(self) -> dict:
+        """What the log's metadata records of this vehicle."""
+        return {"vehicle": self.name, **self.__dict__}
 
     @property
     def dt_s(self) -> float:
@@ -383,7 +392,7 @@ def _route(mission: Mission, cfg: VehicleConfig):
         elif cmd == mavlink.MAV_CMD_NAV_TAKEOFF:
             if takeoff is None and not waypoints:
                 takeoff = (it.seq, _altitude(it, home.alt_m))
-        elif cmd == mavlink.MAV_CMD_NAV_WAYPOINT:
+        elif cmd in PATH_COMMANDS:  # the ideal vehicle flies a spline waypoint as a plain one
             if it.x == 0 and it.y == 0:
                 xy = waypoints[-1].xy if waypoints else here
             else:

@@ -15,6 +15,7 @@ from planner.power import level_flight_power
 from sim import schemas as S
 from sim.log import Attachment, ReplayInterrupted, write_log
 from sim.replay import replay
+from sim.vehicle import VehicleConfig
 from test_sim_vehicle import make_mission
 
 ORIGIN_NS = 1_700_000_000_123_456_789
@@ -35,7 +36,7 @@ def paper_files(tmp_path_factory):
 @pytest.fixture(scope="module")
 def paper_log(paper_files, tmp_path_factory):
     plan, mission_path, plan_path = paper_files
-    r = replay(load_mission(mission_path), plan)
+    r = replay(load_mission(mission_path), plan, config=VehicleConfig())  # the ideal vehicle: what the plan could be
     out = tmp_path_factory.mktemp("log") / "flight.mcap"
     res = write_log(r, out, ORIGIN_NS, Attachment(mission_path.name, "text/plain", mission_path.read_bytes()),
                     Attachment(plan_path.name, "application/json", plan_path.read_bytes()))
@@ -53,7 +54,7 @@ def read_all(path):
     return header, summary, meta, atts, msgs
 
 
-def test_paper_replay_delivers_the_planned_ee_within_a_few_percent(paper_log):
+def test_the_ideal_vehicle_delivers_the_paper_plans_ee_within_a_few_percent(paper_log):
     r, res, _ = paper_log
     planned, flown = res["ee_planned_bits_per_joule"], res["ee_flown_bits_per_joule"]
     print(f"paper mission: EE planned {planned:.1f} bit/J, flown {flown:.1f} bit/J ({100 * (flown / planned - 1):+.2f} %)")
@@ -172,7 +173,7 @@ def test_straight_constant_speed_leg_logs_the_closed_form_power(tmp_path):
     af = scenario.airframe
     speed = 12.0
     r = replay(make_mission([(0, 0), (1500, 0)], speeds=[None, speed], alt=100.0), scenario=scenario,
-               accel_mps2=2.5)
+               config=VehicleConfig(), accel_mps2=2.5)
     v = np.linalg.norm(r.flight.velocity_mps[:, :2], axis=1)
     cruise = (np.abs(v - speed) < 1e-12) & (np.linalg.norm(r.flight.acceleration_mps2, axis=1) == 0)
     assert np.sum(cruise) > 1000

@@ -145,7 +145,7 @@ def test_global_position_int_matches_the_replay_log_at_the_same_times(square, tm
     path = tmp_path / "square.waypoints"
     write_mission(square, path, "waypoints")
     log_path = tmp_path / "replay.mcap"
-    assert sim_main(["replay", str(path), "--mcap", str(log_path), "--rate", "50", "--json"]) == 0
+    assert sim_main(["replay", str(path), "--mcap", str(log_path), "--rate", "50", "--vehicle", "ideal", "--json"]) == 0
     log = read_log(log_path)
     with Stream(square, speedup=20.0) as s:
         wait_vehicle(s.gcs, 5.0)

@@ -61,7 +61,7 @@ def feasible_start(scenario: Scenario, guess: np.ndarray | None = None) -> np.nd
                               |second difference of y, with y[-1] = y[0], y[N+1] = y[N]| <= a_max dt / Vmax
     """
     q0 = hover_tour(scenario) if guess is None else np.asarray(guess, dtype=float)
-    if scenario.max_accel_mps2 is None:
+    if scenario.max_accel_mps2 is None and scenario.max_jerk_mps3 is None:
         return q0
     n, dt, vmax = scenario.n_slots, scenario.slot_s, scenario.max_speed_mps
     lq = vmax * dt
@@ -89,15 +89,30 @@ def feasible_start(scenario: Scenario, guess: np.ndarray | None = None) -> np.nd
           np.tile([-1.0, 1.0], (n, 2, 1)), np.tile([1.0, 0.0, 0.0], n))
     cones += [clarabel.SecondOrderConeT(3)] * n
     # Acceleration, charged slots -1..N-1: s = [cap; y[j+1] - 2 y[j] + y[j-1]], j = 0..N, ends padded.
-    cap = scenario.max_accel_mps2 * dt / vmax
     j = np.arange(n + 1)
     prev, nxt = np.maximum(j - 1, 0)[:, None], np.minimum(j + 1, n)[:, None]
-    r3 = np.stack([3 * j + 1, 3 * j + 2], 1)
     comp = np.array([0, 1])
-    block(np.repeat(r3[..., None], 3, -1),
-          np.stack([2 * nxt + comp, 2 * j[:, None] + comp, 2 * prev + comp], -1),
-          np.tile([-1.0, 2.0, -1.0], (n + 1, 2, 1)), np.tile([cap, 0.0, 0.0], n + 1))
-    cones += [clarabel.SecondOrderConeT(3)] * (n + 1)
+    if scenario.max_accel_mps2 is not None:
+        cap = scenario.max_accel_mps2 * dt / vmax
+        r3 = np.stack([3 * j + 1, 3 * j + 2], 1)
+        block(np.repeat(r3[..., None], 3, -1),
+              np.stack([2 * nxt + comp, 2 * j[:, None] + comp, 2 * prev + comp], -1),
+              np.tile([-1.0, 2.0, -1.0], (n + 1, 2, 1)), np.tile([cap, 0.0, 0.0], n + 1))
+        cones += [clarabel.SecondOrderConeT(3)] * (n + 1)
+    if scenario.max_jerk_mps3 is not None:
+        # Jerk: differences of those accelerations, from the hover's zero to the rest's (n + 2 rows).
+        acc = sp.csr_matrix((np.tile([1.0, -2.0, 1.0], n + 1), (np.repeat(j, 3), np.stack([nxt[:, 0], j, prev[:, 0]], 1).ravel())),
+                            shape=(n + 1, n + 1))
+        zero = sp.csr_matrix((1, n + 1))
+        jerk = (sp.vstack([acc, zero]) - sp.vstack([zero, acc])).tocoo()
+        jerk.sum_duplicates()
+        keep = jerk.data != 0
+        jr, jc, jv = jerk.row[keep], jerk.col[keep], jerk.data[keep]
+        cap_j = scenario.max_jerk_mps3 * dt * dt / vmax
+        m = n + 2
+        block(np.concatenate([3 * jr + 1, 3 * jr + 2]), np.concatenate([2 * jc, 2 * jc + 1]), -np.concatenate([jv, jv]),
+              np.tile([cap_j, 0.0, 0.0], m))
+        cones += [clarabel.SecondOrderConeT(3)] * m
     a = sp.csc_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(row, nv))
     from planner.scheduling import solver_settings
 
@@ -105,8 +120,8 @@ def feasible_start(scenario: Scenario, guess: np.ndarray | None = None) -> np.nd
                                     cones, solver_settings())
     sol = solver.solve()
     if str(sol.status) not in ("Solved", "AlmostSolved"):
-        raise SolverError(f"scenario.max_accel_mps2: no start trajectory within max_speed_mps and "
-                          f"max_accel_mps2 (Clarabel status {sol.status})")
+        raise SolverError(f"scenario.max_accel_mps2: no start trajectory within max_speed_mps, max_accel_mps2 and "
+                          f"max_jerk_mps3 (Clarabel status {sol.status})")
     q = np.asarray(sol.x).reshape(n + 1, 2) * lq
     q[0] = q[-1] = scenario.start
     return q

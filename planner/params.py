@@ -118,6 +118,11 @@ class Scenario:
     users_m: tuple[tuple[float, float], ...]
     start_m: tuple[float, float] = (0.0, 0.0)
     max_accel_mps2: float | None = None  # horizontal acceleration limit; None: unlimited
+    #: The autopilot's limits, when the plan is to be flown as it is (None: unlimited):
+    #: the jerk |a[n+1] - a[n]| / dt (ArduCopter's WPNAV_JERK), m/s^3, and the acceleration
+    #: across the direction of travel in turns (WPNAV_ACCEL_C), m/s^2.
+    max_jerk_mps3: float | None = None
+    max_corner_accel_mps2: float | None = None
     epsilon: float = 1.0e-4  # relative EE change that ends the alternating loop
     airframe: Airframe = field(default_factory=Airframe)
     channel: Channel = field(default_factory=Channel)
@@ -145,8 +150,9 @@ class Scenario:
               if f.name not in ("airframe", "channel")}
         sc["users_m"] = [list(u) for u in self.users_m]
         sc["start_m"] = list(self.start_m)
-        if sc["max_accel_mps2"] is None:
-            del sc["max_accel_mps2"]
+        for key in ("max_accel_mps2", "max_jerk_mps3", "max_corner_accel_mps2"):
+            if sc[key] is None:
+                del sc[key]
         return {"airframe": dataclasses.asdict(self.airframe),
                 "channel": dataclasses.asdict(self.channel), "scenario": sc}
 
@@ -282,8 +288,9 @@ def validate(s: Scenario) -> Scenario:
     """Check the relations between fields; raise ScenarioError naming the field and value."""
     for name in ("altitude_m", "duration_s", "slot_s", "max_speed_mps", "epsilon"):
         _finite_positive("scenario", name, getattr(s, name))
-    if s.max_accel_mps2 is not None:
-        _finite_positive("scenario", "max_accel_mps2", s.max_accel_mps2)
+    for name in ("max_accel_mps2", "max_jerk_mps3", "max_corner_accel_mps2"):
+        if getattr(s, name) is not None:
+            _finite_positive("scenario", name, getattr(s, name))
     if len(s.users_m) < 2:
         raise ScenarioError(f"scenario.users_m: needs at least 2 users, got {len(s.users_m)}")
     ratio = s.duration_s / s.slot_s

@@ -47,8 +47,19 @@ class CvxpyTrajectoryProblem(TrajectoryProblem):
         start = sc.start / self.lq
         cons = [x[0] == start, x[1] == start, x[N + 1] == start,  # q[-1] = q[0] = q[N] = start
                 cp.norm(u, 2, axis=1) <= 1 - SPEED_MARGIN, M >= 0, S >= 0]
+        g = sc.airframe.gravity_mps2
         if sc.max_accel_mps2 is not None:
-            cons.append(cp.norm(acc_g, 2, axis=1) <= sc.max_accel_mps2 / sc.airframe.gravity_mps2)
+            cons.append(cp.norm(acc_g, 2, axis=1) <= sc.max_accel_mps2 / g)
+        if sc.max_jerk_mps3 is not None:  # from the hover's zero acceleration to the rest's
+            zero = np.zeros((1, 2))
+            jerk = cp.vstack([acc_g, zero]) - cp.vstack([zero, acc_g])
+            cons.append(cp.norm(jerk, 2, axis=1) <= sc.max_jerk_mps3 * self.dt / g)
+        if sc.max_corner_accel_mps2 is not None and Ns > 3:  # across the track, linearised at q^t
+            ut = lp.u[1:Ns - 1]
+            speed = np.linalg.norm(ut, axis=1)
+            nrm = np.where(speed[:, None] > 1e-6, np.stack([-ut[:, 1], ut[:, 0]], 1) / np.maximum(speed, 1e-12)[:, None], 0.0)
+            lateral = cp.sum(cp.multiply(nrm, acc_g[1:Ns - 1]), axis=1)
+            cons.append(cp.abs(lateral) <= sc.max_corner_accel_mps2 / g)
         if self.model == "gpecm":
             mu = cp.norm(acc_g, 2, axis=1) + self.cd * u2
             cons.append(1 + cp.square(mu) <= 2 * cp.multiply(lp.L, L) - lp.L ** 2)  # (19a)

@@ -165,6 +165,12 @@ class TrajectoryProblem:
         v = -np.concatenate([np.ones(N), ax_v.ravel(), ay_v.ravel()])
         block(r, c, v, np.zeros(3 * N))
         cones += [clarabel.SecondOrderConeT(3)] * N
+        # The autopilot's limits, when the scenario names them (a / g as above).
+        if sc.max_jerk_mps3 is not None:
+            self._jerk_rows(block, cones, n, N, sc.max_jerk_mps3 * self.dt / sc.airframe.gravity_mps2)
+        self._lat_off = None
+        if sc.max_corner_accel_mps2 is not None and N > 3:
+            self._lat_off = self._lateral_rows(block, cones, N, sc.max_corner_accel_mps2 / sc.airframe.gravity_mps2)
         # SOC4 per slot: |u|^2 <= B: s = [B + 1; B - 1; 2 u_x; 2 u_y].
         r4 = 4 * n
         ux_c, ux_v = u_terms(0)
@@ -228,6 +234,49 @@ class TrajectoryProblem:
         self._cobj[self.iS] = self.w_ind
         self._cobj[self.iP] = self.w_par
 
+    def _acc_matrix(self, N: int) -> sp.csr_matrix:
+        """a / g of the charged slots p = 0..N-1 as a matrix over the N + 1 positions (q[N+1] = q[N])."""
+        p = np.arange(N)
+        rows = np.repeat(p, 3)
+        cols = np.stack([np.minimum(p + 2, N), p + 1, p], 1).ravel()
+        vals = np.tile([self.ca, -2.0 * self.ca, self.ca], N)
+        return sp.csr_matrix((vals, (rows, cols)), shape=(N, N + 1))  # duplicates (the last slot) summed
+
+    def _jerk_rows(self, block, cones, n, N, cap: float) -> None:
+        """|a[p] - a[p-1]| <= cap (a / g per slot) for p = -1..N-1 and the rest after: from the hover's
+        zero acceleration before the start to zero after the final stop. SOC3 per row."""
+        acc = self._acc_matrix(N)
+        zero = sp.csr_matrix((1, N + 1))
+        jerk = (sp.vstack([acc, zero]) - sp.vstack([zero, acc])).tocoo()  # (N + 1) rows
+        jerk.sum_duplicates()
+        keep = jerk.data != 0
+        jr, jc, jv = jerk.row[keep], jerk.col[keep], jerk.data[keep]
+        m = N + 1
+        r = np.concatenate([3 * jr + 1, 3 * jr + 2])
+        c = np.concatenate([self.ix(jc, 0), self.ix(jc, 1)])
+        v = -np.concatenate([jv, jv])
+        block(r, c, v, np.tile([cap, 0.0, 0.0], m))
+        cones += [clarabel.SecondOrderConeT(3)] * m
+
+    def _lateral_rows(self, block, cones, N, cap: float) -> int:
+        """-cap <= n^t . a <= cap for the slots p = 1..N-2 (not the start from the hover nor the final
+        stop), n^t the unit normal to the slot's velocity at the linearisation point: the acceleration
+        across the track in turns, linearised. Two rows per slot; the coefficients are set per step."""
+        p = np.arange(1, N - 1)
+        cols = []
+        for c in (0, 1):
+            cols.append(np.stack([self.ix(p + 2, c), self.ix(p + 1, c), self.ix(p, c)], 1))
+        cidx = np.concatenate(cols, 1)  # (len(p), 6)
+        k = len(p)
+        r = np.concatenate([np.repeat(2 * np.arange(k), 6), np.repeat(2 * np.arange(k) + 1, 6)])
+        c = np.concatenate([cidx.ravel(), cidx.ravel()])
+        off = block(r, c, np.full(len(r), 0.0), np.full(2 * k, cap))
+        cones.append(clarabel.NonnegativeConeT(2 * k))
+        self._lat_cols = cidx
+        self._lat_slots = p
+        return off
+
+    # --- linearisation --------------------------------------------------------------------
     # --- linearisation --------------------------------------------------------------------
     def linearisation(self, positions_m: np.ndarray) -> LinearisationPoint:
         """Tight slack values at trajectory q^t (the SCA constraints hold with equality there), slots -1..N-1."""
@@ -291,6 +340,19 @@ class TrajectoryProblem:
         self._set_rows(vals, s0 + 1, self.iM, -cM)
         b[s0] = c0 + 1.0
         b[s0 + 1] = c0 - 1.0
+        if self._lat_off is not None:
+            # n^t . acc <= cap and -n^t . acc <= cap; s = b - A x, so A holds +/- n^t . acc's coefficients.
+            ut = lp.u[self._lat_slots]
+            speed = np.linalg.norm(ut, axis=1)
+            nrm = np.where(speed[:, None] > 1e-6, np.stack([-ut[:, 1], ut[:, 0]], 1) / np.maximum(speed, 1e-12)[:, None], 0.0)
+            coef = np.array([self.ca, -2.0 * self.ca, self.ca])
+            k = len(self._lat_slots)
+            row = self._lat_off + 2 * np.arange(k)
+            for c in (0, 1):
+                for j in range(3):
+                    col = self._lat_cols[:, 3 * c + j]
+                    self._set_rows(vals, row, col, nrm[:, c] * coef[j])
+                    self._set_rows(vals, row + 1, col, -nrm[:, c] * coef[j])
         # Rate cones, one per user: sum_n w |x_n - g_k|^2 <= const_k - R.
         rr, rc, rv, rb, rate_cones, key = self._rate_cones(positions_m, alpha, rate_scale)
         A = sp.csc_matrix((np.concatenate([vals, rv]),

@@ -43,10 +43,20 @@ def test_rounding_serves_each_slot_its_largest_share():
     assert round_schedule(alpha).tolist() == [1, 0, -1]
 
 
+@pytest.fixture(scope="module")
+def small_autopilot(small_accel):
+    """The acceleration limit and an autopilot's jerk and corner-acceleration limits."""
+    import dataclasses
+
+    from planner.params import validate
+
+    return validate(dataclasses.replace(small_accel, max_jerk_mps3=3.0, max_corner_accel_mps2=2.0))
+
+
 @pytest.mark.parametrize("model", ["gpecm", "zeng"])
-@pytest.mark.parametrize("accel", [False, True])
-def test_native_conic_step_solves_the_cvxpy_reference_problem(small, small_accel, model, accel):
-    sc = small_accel if accel else small
+@pytest.mark.parametrize("limits", ["none", "accel", "autopilot"])
+def test_native_conic_step_solves_the_cvxpy_reference_problem(small, small_accel, small_autopilot, model, limits):
+    sc = {"none": small, "accel": small_accel, "autopilot": small_autopilot}[limits]
     q = feasible_start(sc)
     alpha, rate = schedule_lp(rates_at(sc, q))
     native, ref = TrajectoryProblem(sc, model), CvxpyTrajectoryProblem(sc, model)
@@ -100,6 +110,27 @@ def test_acceleration_limit_is_met(small_accel):
     check_feasible(plan)
     unlimited = optimise(small_accel.__class__(**{**small_accel.__dict__, "max_accel_mps2": None}), "gpecm")
     assert plan.ee_bits_per_joule <= unlimited.ee_bits_per_joule * (1 + 1e-3)
+
+
+def test_a_plan_keeps_the_autopilots_jerk_and_corner_acceleration(small_autopilot):
+    """Jerk from the hover before the start to rest after the stop; the acceleration across the
+    track (linearised at each SCA step) within the corner limit at convergence."""
+    plan = optimise(small_autopilot, "gpecm")
+    check_feasible(plan)
+    sc = small_autopilot
+    from planner.power import charged_kinematics
+
+    v, a = charged_kinematics(plan.positions_m, sc.slot_s)
+    padded = np.vstack([[0.0, 0.0], a, [0.0, 0.0]])
+    jerk = np.linalg.norm(np.diff(padded, axis=0), axis=1) / sc.slot_s
+    assert np.max(jerk) <= sc.max_jerk_mps3 * (1 + 1e-5)
+    speed = np.linalg.norm(v, axis=1)
+    moving = speed > 1.0
+    lateral = np.abs(v[:, 0] * a[:, 1] - v[:, 1] * a[:, 0]) / np.maximum(speed, 1e-9)
+    assert np.max(lateral[moving][1:-1]) <= sc.max_corner_accel_mps2 * 1.05
+    loose = optimise(small_autopilot.__class__(**{**small_autopilot.__dict__, "max_jerk_mps3": None,
+                                                  "max_corner_accel_mps2": None}), "gpecm")
+    assert plan.ee_bits_per_joule <= loose.ee_bits_per_joule * (1 + 1e-3)  # limits cost EE, never gain it
 
 
 def test_optimised_beats_the_heuristic_and_its_start(small, small_plan):

@@ -81,6 +81,21 @@ def main() -> None:
             (n0, t0), (n1, t1) = pts[0], pts[-1]
             print(f"growth ({writer}): cpu time ~ steps^{math.log(t1 / t0) / math.log(n1 / n0):.2f} "
                   f"({n0} -> {n1} steps, whole flight: take-off, mission, return and landing)")
+        # The ArduCopter model (sim replay's default vehicle) steps the autopilot and airframe in
+        # Python: its flight of the stock multicopter's exported mission, at 50 Hz.
+        from sim.arducopter import ArduCopterConfig, ArduCopterParams
+
+        stock = optimise(load_scenario("stock-multicopter"))
+        rep = export_mission(stock, Path(tmp) / "stock.waypoints", vehicle="arducopter")
+        cfg = ArduCopterConfig(ArduCopterParams().with_values(rep.parameters), rate_hz=50.0)
+        sm = load_mission(Path(tmp) / "stock.waypoints")
+        best = best_cpu = math.inf
+        for _ in range(args.repeat):
+            r, wall, cpu = _timed(lambda: replay(sm, stock, config=cfg))
+            best, best_cpu = min(best, wall), min(best_cpu, cpu)
+        print(f"ArduCopter model, stock multicopter mission ({len(sm.items)} items, {r.flight.end_s:.0f} s of flight): "
+              f"{r.n_steps} steps at 50 Hz in {best * 1e3:.0f} ms ({best_cpu / r.n_steps * 1e6:.1f} us a step, "
+              f"flight and evaluation)")
 
 
 if __name__ == "__main__":

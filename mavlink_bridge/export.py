@@ -38,7 +38,7 @@ from planner.plan import Plan, write_atomic
 
 def export_mission(plan: Plan, path: str | Path, fmt: str | None = None, home: Home | None = None,
                    tolerance_m: float | None = None, vehicle: str = DEFAULT_VEHICLE, end: str = "rtl",
-                   max_deviation_m: float = 2.5, max_time_error: float = 0.03) -> ExportReport:
+                   max_deviation_m: float = 2.5, max_time_error: float = 0.03, max_ee_loss: float = 0.03) -> ExportReport:
     """Write `plan` as a mission to `path`, and the vehicle's parameter file beside it.
 
     fmt: ``waypoints`` or ``plan`` (from the suffix of `path` when None). home: the geodetic
@@ -47,8 +47,9 @@ def export_mission(plan: Plan, path: str | Path, fmt: str | None = None, home: H
 
     When a flight model is registered for the profile (mavlink_bridge.flight; `sim` models
     ArduCopter), it chooses the mission and the parameters by flying candidates, so that the
-    predicted path phase is within `max_time_error` (fraction) of the plan and the track within
-    `max_deviation_m` (m) of the planned positions; tolerance_m then fixes the merge tolerance
+    predicted path phase is within `max_time_error` (fraction) of the plan, the track within
+    `max_deviation_m` (m) of the planned positions and the flown EE at most `max_ee_loss`
+    (fraction) below the plan's; tolerance_m then fixes the merge tolerance
     (None: the model tries several). Otherwise the mission is the plain compression with
     tolerance_m (None: 1 m). Nothing is written when the plan breaks a limit (MissionLimitError)
     or an option is wrong (MissionOptionError). Returns the report, with the files written and
@@ -59,7 +60,7 @@ def export_mission(plan: Plan, path: str | Path, fmt: str | None = None, home: H
     kind = mission_format(path, fmt)
     model = flight_model(profile.name)
     if model is not None:
-        choice = model(FlightRequest(plan, home, end, tolerance_m, max_deviation_m, max_time_error))
+        choice = model(FlightRequest(plan, home, end, tolerance_m, max_deviation_m, max_time_error, max_ee_loss))
         mission, report = choice.mission, choice.report
     else:
         tolerance_m = 1.0 if tolerance_m is None else tolerance_m
@@ -105,6 +106,9 @@ def add_export_arguments(parser: argparse.ArgumentParser, json_flag: bool = True
     g.add_argument("--max-time-error", type=float, default=3.0, metavar="PERCENT",
                    help="with a flight model (arducopter): how far the predicted path phase may be from the "
                         "plan's duration, %% (default 3)")
+    g.add_argument("--max-ee-loss", type=float, default=3.0, metavar="PERCENT",
+                   help="with a flight model (arducopter): how much less EE the predicted flight may deliver "
+                        "than the plan, %% (default 3)")
     g.add_argument("--vehicle", choices=sorted(PROFILES), default=DEFAULT_VEHICLE,
                    help=f"autopilot profile to check limits against and write parameters for "
                         f"(default: {DEFAULT_VEHICLE}, any MAVLink multicopter with limits from the plan)")
@@ -146,7 +150,8 @@ def check_export_options(args: argparse.Namespace) -> None:
     if tol is not None and not (isinstance(tol, (int, float)) and math.isfinite(tol) and tol > 0):
         raise MissionOptionError(f"--tolerance-m: must be a positive number of metres, got {tol!r}")
     for name, value in (("--max-deviation-m", getattr(args, "max_deviation_m", 2.5)),
-                        ("--max-time-error", getattr(args, "max_time_error", 3.0))):
+                        ("--max-time-error", getattr(args, "max_time_error", 3.0)),
+                        ("--max-ee-loss", getattr(args, "max_ee_loss", 3.0))):
         if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
             raise MissionOptionError(f"{name}: must be a positive number, got {value!r}")
     folder = Path(args.mission).parent
@@ -179,7 +184,8 @@ def run_export(args: argparse.Namespace, plan: Plan, out: TextIO | None = None, 
                                 tolerance_m=getattr(args, "tolerance_m", None),
                                 vehicle=getattr(args, "vehicle", DEFAULT_VEHICLE), end=getattr(args, "end", "rtl"),
                                 max_deviation_m=getattr(args, "max_deviation_m", 2.5),
-                                max_time_error=getattr(args, "max_time_error", 3.0) / 100.0)
+                                max_time_error=getattr(args, "max_time_error", 3.0) / 100.0,
+                                max_ee_loss=getattr(args, "max_ee_loss", 3.0) / 100.0)
     except MissionOptionError as exc:
         print(f"{type(exc).__name__}: {exc}", file=err)
         return 2

@@ -31,8 +31,9 @@ class FlightRequest:
 
     tolerance_m: the merge tolerance to use, m, or None to let the model choose. The bounds a
     choice must meet: max_deviation_m, the largest distance between the flown track and the
-    planned positions (both ways), and max_time_error, the path phase's relative difference from
-    the plan's duration.
+    planned positions (both ways); max_time_error, the path phase's relative difference from
+    the plan's duration; max_ee_loss, how much less EE the flown track may deliver than the plan
+    (fractions).
     """
 
     plan: Plan
@@ -41,6 +42,7 @@ class FlightRequest:
     tolerance_m: float | None = None
     max_deviation_m: float = 2.5
     max_time_error: float = 0.03
+    max_ee_loss: float = 0.03
 
 
 @dataclass(frozen=True)

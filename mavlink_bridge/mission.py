@@ -445,6 +445,44 @@ def _schedule(nodes: list[_Node], dt: float, prof: VehicleProfile, timing_s: flo
     return steps, legs
 
 
+def leg_speeds(mission: Mission, default_mps: float) -> np.ndarray:
+    """The speed in force on the leg to each path waypoint (the first has none: NaN), m/s."""
+    out, speed = [], default_mps
+    for it in mission.items[1:]:
+        if it.command == mavlink.MAV_CMD_DO_CHANGE_SPEED and it.param2 > 0 and int(it.param1) in (0, 1):
+            speed = float(it.param2)
+        elif it.command in PATH_COMMANDS:
+            out.append(speed if out else math.nan)
+    return np.asarray(out, dtype=float)
+
+
+def respeed(mission: Mission, speeds_mps: np.ndarray) -> Mission:
+    """The mission with its ground-speed commands rewritten: speeds_mps[i] on the leg to path waypoint i.
+
+    Each command sits right after the waypoint its leg starts from (where ArduCopter runs it) and
+    only where the speed in force changes by more than speed_change_threshold_mps; other items are
+    kept in order. Speeds are rounded to SPEED_RESOLUTION_MPS.
+    """
+    speeds = np.asarray(speeds_mps, dtype=float)
+    items: list[MissionItem] = []
+    current = None
+    k = 0
+    for it in mission.items:
+        if it.seq > 0 and it.command == mavlink.MAV_CMD_DO_CHANGE_SPEED and int(it.param1) in (0, 1):
+            continue  # the ground-speed commands are written anew
+        if it.seq > 0 and it.command in PATH_COMMANDS:
+            if k > 0 and math.isfinite(speeds[k]):
+                v = round(float(speeds[k]) / SPEED_RESOLUTION_MPS) * SPEED_RESOLUTION_MPS
+                if current is None or abs(v - current) > speed_change_threshold_mps(v):
+                    items.append(MissionItem(len(items), COMMAND_FRAME, mavlink.MAV_CMD_DO_CHANGE_SPEED,
+                                             param1=float(mavlink.SPEED_TYPE_GROUNDSPEED), param2=round(v, 2),
+                                             param3=-1.0))
+                    current = v
+            k += 1
+        items.append(dataclasses.replace(it, seq=len(items)))
+    return Mission(mission.home, tuple(items))
+
+
 def check_plan_limits(plan: Plan, profile: VehicleProfile, cap_mps: float | None = None) -> None:
     """Refuse a plan whose slot speeds or accelerations exceed the profile's limits (MissionLimitError).
 

@@ -14,7 +14,9 @@ Profiles (speeds in m/s, accelerations in m/s^2, lengths in m, times in s):
   (ArduCopter ignores speeds <= 0); WPNAV_ACCEL up to 5 m/s^2; 650 items including home (SITL;
   boards with 32 KB of storage hold about 1300); holds in whole seconds. The default ANGLE_MAX
   (30 deg) caps cruise near 10 m/s on a real airframe, so the ``.parm`` file written beside the
-  mission raises ANGLE_MAX to the tilt the plan needs. Writes a ``.parm`` file.
+  mission raises ANGLE_MAX to the tilt the plan needs. Writes a ``.parm`` file. When `sim` is
+  installed, its ArduCopter model chooses the mission and the ``.parm`` values by flying
+  candidates (mavlink_bridge.flight; vehicle_parameters below is then not used).
 - ``px4``: PX4 1.14+. MPC_XY_VEL_MAX up to 20 m/s, MPC_ACC_HOR up to 15 m/s^2, 2000 items
   (dataman on flash boards), hold times to 0.01 s; waypoint yaw left unset (NaN) so PX4 keeps
   its yaw mode. Writes a QGroundControl ``.params`` file.

@@ -414,11 +414,12 @@ class _Spline:
     def __init__(self, origin, dest, v0, v1, limits: tuple[float, float, float, float, float]):
         o, d = np.asarray(origin, float), np.asarray(dest, float)
         v0, v1 = np.asarray(v0, float), np.asarray(v1, float)
+        self.v1 = v1  # the end tangent as given: the next spline starts along it, unscaled
         chord = float(np.linalg.norm(d - o))
         total = float(np.linalg.norm(v0) + np.linalg.norm(v1))
         if total > 4.0 * chord > 0:  # keeps the curve from bulging when a neighbour leg is long
             v0, v1 = v0 * (4.0 * chord / total), v1 * (4.0 * chord / total)
-        self.origin, self.dest, self.v1 = o, d, v1
+        self.origin, self.dest = o, d
         self.c = (o, v0, -3.0 * o - 2.0 * v0 + 3.0 * d - v1, 2.0 * o + v0 - 2.0 * d + v1)
         self.limits = limits  # speed_xy, speed_up, speed_down, accel_xy, accel_z
         self.u = 0.0 if chord > 0 else 1.0
@@ -936,7 +937,7 @@ def fly(mission: Mission, config: ArduCopterConfig | None = None):
     wps = [n for n in ap.navs if n.kind in ("wp", "spline")]
     reached = np.array([ap.reached.get(n.seq, np.nan) for n in wps])
     tau, ideal = mission_clock(mission, pos[:, :2], t, phase == 1, np.array([n.seq for n in wps]),
-                               o["seq"].astype(int), ap.p.wp_speed)
+                               o["seq"].astype(int), ap.p.wp_speed, reached)
     steps = np.linalg.norm(np.diff(pos[:, :2], axis=0), axis=1)
     return Flight(cfg, pos, vel, acc, o["cmd"], o["seq"].astype(int), phase.astype(int), tau, float(start), float(end),
                   float(t[-1] + cfg.dt_s), np.array([n.seq for n in wps]), reached, ideal, float(np.sum(steps)),
@@ -944,13 +945,16 @@ def fly(mission: Mission, config: ArduCopterConfig | None = None):
 
 
 def mission_clock(mission: Mission, xy: np.ndarray, t: np.ndarray, in_mission: np.ndarray, wp_seq: np.ndarray,
-                  step_seq: np.ndarray, default_speed: float) -> tuple[np.ndarray, np.ndarray]:
+                  step_seq: np.ndarray, default_speed: float, arrive_s: np.ndarray | None = None
+                  ) -> tuple[np.ndarray, np.ndarray]:
     """The mission's ideal clock (Mission.timeline) at the point of the path the vehicle has reached.
 
-    Progress along the waypoints' polyline is the vehicle's position projected on the leg it
-    flies (the one ending at the waypoint it flies to, or the next during a blended turn), never
-    going back; at a hold the clock runs with the time spent there. Returns the clock per step
-    (NaN outside the mission) and each waypoint's ideal arrival time.
+    Along a leg the clock runs from the ideal departure from its first waypoint to the ideal
+    arrival at its last, by the vehicle's position projected on the leg it flies (the one ending
+    at the waypoint it flies to, or a neighbour when strictly nearer), never going back. While
+    the vehicle holds at a waypoint (from arrive_s, the flight's arrival there, for the hold
+    time) the clock runs with the time spent there. Returns the clock per step (NaN outside the
+    mission) and each waypoint's ideal arrival time.
     """
     try:
         tl = mission.timeline(default_speed_mps=default_speed)
@@ -961,20 +965,22 @@ def mission_clock(mission: Mission, xy: np.ndarray, t: np.ndarray, in_mission: n
     for q, s in zip(seqs, ts):
         arrive.setdefault(int(q), float(s))
     ideal = np.array([arrive.get(int(q), np.nan) for q in wp_seq])
-    # The polyline through the distinct waypoints (holds repeat a point in the timeline).
-    keep = np.concatenate([[True], np.any(np.diff(pts, axis=0) != 0, axis=1)])
-    P, S, Tarr = pts[keep], seqs[keep], ts[keep]
-    seg = np.diff(P, axis=0)
-    seg_len = np.linalg.norm(seg, axis=1)
-    cum = np.concatenate([[0.0], np.cumsum(seg_len)])
+    # The distinct waypoints (a hold repeats a point in the timeline): ideal arrival and departure.
+    start = np.concatenate([[True], np.any(np.diff(pts, axis=0) != 0, axis=1)])
+    first = np.flatnonzero(start)
+    last = np.concatenate([first[1:] - 1, [len(pts) - 1]])
+    P, S, t_arr, t_dep = pts[first], seqs[first], ts[first], ts[last]
     tau = np.full(len(t), np.nan)
     idx = np.flatnonzero(in_mission)
     if len(idx) == 0 or len(P) < 2:
         return tau, ideal
-    # The leg of each step: the one ending at the waypoint flown to; the next one is tried too.
+    seg = np.diff(P, axis=0)
+    seg_len = np.linalg.norm(seg, axis=1)
+    # The leg of each step: the one ending at the waypoint flown to; its neighbours are tried too.
     target = np.searchsorted(S, step_seq[idx], side="left")
     best = np.full(len(idx), np.inf)
-    prog = np.zeros(len(idx))
+    leg = np.zeros(len(idx), dtype=int)
+    frac = np.zeros(len(idx))
     for shift in (0, 1, -1):  # the leg flown first: a neighbour wins only when strictly nearer (a reversal ties)
         m = np.clip(target - 1 + shift, 0, len(seg) - 1)
         d = seg[m]
@@ -982,15 +988,16 @@ def mission_clock(mission: Mission, xy: np.ndarray, t: np.ndarray, in_mission: n
         u = np.clip(np.einsum("ij,ij->i", xy[idx] - P[m], d) / l2, 0.0, 1.0)
         dist = np.linalg.norm(xy[idx] - (P[m] + u[:, None] * d), axis=1)
         better = dist < best - 1e-9
-        best = np.where(better, dist, best)
-        prog = np.where(better, cum[m] + u * seg_len[m], prog)
-    prog = np.maximum.accumulate(prog)
-    tau[idx] = np.interp(prog, cum, Tarr)
-    # Holds: at a waypoint with a hold, the clock runs through the hold with the time spent there.
-    for j in np.flatnonzero(~keep):
-        t_arr, t_dep = ts[j - 1], ts[j]
-        k = int(np.searchsorted(S, seqs[j]))
-        at = idx[np.abs(prog - cum[min(k, len(cum) - 1)]) < 1e-6]
-        if len(at):
-            tau[at] = np.minimum(t_arr + (t[at] - t[at[0]]), t_dep)
+        best, leg, frac = np.where(better, dist, best), np.where(better, m, leg), np.where(better, u, frac)
+    clock = t_dep[leg] + frac * (t_arr[leg + 1] - t_dep[leg])
+    # At a hold the clock runs with the time spent there (from the flight's arrival).
+    if arrive_s is not None:
+        held = {int(q): (float(a), float(arrive.get(int(q), np.nan))) for q, a in zip(wp_seq, arrive_s)}
+        for j in np.flatnonzero(t_dep > t_arr):
+            a_flown, _ = held.get(int(S[j]), (np.nan, np.nan))
+            if not np.isfinite(a_flown):
+                continue
+            window = (t[idx] >= a_flown) & (t[idx] <= a_flown + (t_dep[j] - t_arr[j]))
+            clock = np.where(window, np.minimum(t_arr[j] + (t[idx] - a_flown), t_dep[j]), clock)
+    tau[idx] = np.maximum.accumulate(clock)
     return tau, ideal

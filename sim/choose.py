@@ -35,7 +35,10 @@ from sim.arducopter import GRAVITY, RANGES, Airframe, ArduCopterConfig, ArduCopt
 #: Merge tolerances tried when the user names none, m.
 TOLERANCES_M = (2.0, 2.5, 3.0, 3.5)
 #: The parameter sets tried: WPNAV_ACCEL (m/s^2; None: the plan's own peak), WPNAV_JERK (m/s^3).
-MOTION = ((5.0, 20.0), (5.0, 10.0), (None, 20.0))
+#: Agile first (on time), then gentler ones (less energy spent on accelerations).
+MOTION = ((5.0, 20.0), (5.0, 10.0), (5.0, 5.0), (None, 20.0), (None, 10.0))
+#: How many of the best candidates get their speed commands re-timed.
+RETIMED = 2
 #: Lean angle above what the plan's speed and acceleration need against the airframe's drag, deg.
 TILT_MARGIN_DEG = 5.0
 
@@ -60,22 +63,32 @@ def parameters_for(plan, mission, accel: float, jerk: float, radius_m: float, ai
     return {k: float(min(max(x, RANGES[k][0]), RANGES[k][1])) for k, x in values.items()}
 
 
-def predict(mission, plan, params: ArduCopterParams, airframe: Airframe | None = None) -> dict:
-    """The flight the ArduCopter model flies of `mission` with `params`, against `plan`."""
+def predict(mission, plan, params: ArduCopterParams, airframe: Airframe | None = None, flight: list | None = None) -> dict:
+    """The flight the ArduCopter model flies of `mission` with `params`, against `plan` (the Flight
+    itself is appended to `flight` when a list is given)."""
     from sim.replay import replay
 
     cfg = ArduCopterConfig(params, airframe or Airframe(), rate_hz=25.0)
-    r = replay(mission, plan, config=cfg).results
+    rep = replay(mission, plan, config=cfg)
+    if flight is not None:
+        flight.append(rep.flight)
+    r = rep.results
     return {"path_phase_s": r["path_phase_s"], "plan_s": float(plan.scenario.duration_s),
             "deviation_m": r["max_deviation_m"], "ee_flown_bits_per_joule": r["ee_flown_bits_per_joule"],
             "ee_planned_bits_per_joule": r["ee_planned_bits_per_joule"], "flight_time_s": r["flight_time_s"],
             "model": "ArduCopter model (sim.arducopter)"}
 
 
+def _ee_loss(pred: dict) -> float:
+    planned = pred["ee_planned_bits_per_joule"]
+    return 1.0 - pred["ee_flown_bits_per_joule"] / planned if planned > 0 else 0.0
+
+
 def _violation(pred: dict, req: FlightRequest) -> float:
     """How far a prediction is outside the bounds, in units of the bounds (0 inside)."""
     time_err = abs(pred["path_phase_s"] / pred["plan_s"] - 1.0) if math.isfinite(pred["path_phase_s"]) else math.inf
-    return max(time_err / req.max_time_error - 1.0, 0.0) + max(pred["deviation_m"] / req.max_deviation_m - 1.0, 0.0)
+    return (max(time_err / req.max_time_error - 1.0, 0.0) + max(pred["deviation_m"] / req.max_deviation_m - 1.0, 0.0)
+            + max(_ee_loss(pred) / req.max_ee_loss - 1.0, 0.0))
 
 
 def choose_arducopter(req: FlightRequest) -> FlownChoice:
@@ -114,15 +127,65 @@ def choose_arducopter(req: FlightRequest) -> FlownChoice:
     _, _, _, pred = best
     for accel, jerk in MOTION[1:]:
         attempt(pred["tolerance_m"], pred["encoding"], accel, jerk)
+    ranked = sorted(tried, key=lambda c: (_violation(c[3], req), -c[3]["ee_flown_bits_per_joule"]))
+    tried.extend(_retime(c, plan, req, airframe) for c in ranked[:RETIMED])
     best = _pick(tried, req)
     mission, report, values, pred = best
     met = _violation(pred, req) == 0.0
     pred = {**pred, "met": met, "candidates": len(tried),
-            "bounds": {"max_deviation_m": req.max_deviation_m, "max_time_error": req.max_time_error}}
+            "bounds": {"max_deviation_m": req.max_deviation_m, "max_time_error": req.max_time_error,
+                       "max_ee_loss": req.max_ee_loss}}
     if not met:
         pred["advice"] = _advice(pred, req, plan)
     report = dataclasses.replace(report, parameters=values, prediction=pred)
     return FlownChoice(mission, report, values)
+
+
+#: Rounds of re-timing the speed commands on the model.
+RETIME_ROUNDS = 3
+
+
+def _retime(cand, plan, req: FlightRequest, airframe: Airframe):
+    """The candidate with its speed commands re-timed on the model, when that brings the path phase
+    nearer the plan's duration within the deviation bound.
+
+    The exporter's speeds reach each waypoint on the plan's clock for an ideal vehicle; ArduCopter
+    loses time at each leg's start and in corners, most where the plan slows down and speeds up
+    again. Each round scales every leg's speed by the time the model took on it over the time the
+    plan gives it, never above the plan's max_speed_mps (nor the autopilot's), and keeps the result
+    if it is better.
+    """
+    from mavlink_bridge.mission import leg_speeds, respeed
+
+    mission, report, values, pred = cand
+    if abs(pred["path_phase_s"] / pred["plan_s"] - 1.0) <= 0.2 * req.max_time_error:
+        return cand  # on time already
+    profile = get_profile("arducopter")
+    top = min(plan.scenario.max_speed_mps, profile.max_speed_mps or math.inf)
+    params = ArduCopterParams().with_values(values)
+    flights: list = []
+    predict(mission, plan, params, airframe, flights)
+    target = flights[-1].waypoint_ideal_s  # the plan's clock at each waypoint, as exported
+    speeds = leg_speeds(mission, params.wp_speed)
+    best = cand
+    for _ in range(RETIME_ROUNDS):
+        f = flights[-1]
+        flown = np.diff(f.waypoint_reached_s)
+        planned = np.diff(target)
+        ratio = np.where((planned > 0.05) & np.isfinite(flown), flown / np.maximum(planned, 1e-9), 1.0)
+        speeds[1:] = np.clip(speeds[1:] * np.clip(ratio, 0.5, 2.0), profile.min_speed_mps, top)
+        m2 = respeed(mission, speeds)
+        vals2 = {**values, "WPNAV_SPEED": float(min(max(math.ceil(np.nanmax(speeds) * 100.0), values["WPNAV_SPEED"]),
+                                                    RANGES["WPNAV_SPEED"][1]))}
+        pred2 = {**pred, **predict(m2, plan, ArduCopterParams().with_values(vals2), airframe, flights)}
+        if (_violation(pred2, req), -pred2["ee_flown_bits_per_joule"]) < \
+                (_violation(best[3], req), -best[3]["ee_flown_bits_per_joule"]):
+            n_speed = sum(1 for it in m2.items if it.command == 178)
+            rep2 = dataclasses.replace(report, items=len(m2.items), speed_changes=n_speed,
+                                       min_speed_mps=float(min(m2.speeds_mps, default=0.0)),
+                                       max_speed_mps=float(max(m2.speeds_mps, default=0.0)))
+            best = (m2, rep2, vals2, {**pred2, "retimed": True})
+    return best
 
 
 def _pick(tried, req: FlightRequest):
@@ -143,4 +206,8 @@ def _advice(pred: dict, req: FlightRequest, plan) -> str:
         parts.append(f"the path phase is {100 * late:+.1f} % off the plan (bound {100 * req.max_time_error:g} %): "
                      "a larger --tolerance-m, or a plan solved with the vehicle's limits "
                      "(scenario max_accel_mps2 and max_jerk_mps3, as in --scenario stock-multicopter)")
+    if _ee_loss(pred) > req.max_ee_loss:
+        parts.append(f"the flown EE is {100 * _ee_loss(pred):.1f} % below the plan's (bound {100 * req.max_ee_loss:g} %): "
+                     "a plan solved with the vehicle's limits (max_jerk_mps3, max_corner_accel_mps2), whose "
+                     "accelerations the autopilot can follow")
     return "; ".join(parts)

@@ -150,13 +150,16 @@ def to_flight(track: Track, mission=None, plan=None, rate_hz: float = 20.0, star
     wp_seq = np.zeros(0, dtype=int)
     reached = np.zeros(0)
     if mission is not None:
-        wp_seq = np.array([it.seq for it in mission.nav_waypoints])
-        reached = np.array([track.reached_s.get(int(s), np.nan) - lo for s in wp_seq])
+        wps = mission.nav_waypoints
+        wp_seq = np.array([it.seq for it in wps])
+        # ArduCopter says "Reached command #N" when a waypoint is done, its hold (whole seconds) over.
+        holds = np.array([math.floor(it.param1) if it.param1 > 0 else 0.0 for it in wps])
+        reached = np.array([track.reached_s.get(int(s), np.nan) - lo for s in wp_seq]) - holds
         if np.all(np.isnan(reached)):
             raise LogFileError("telemetry: no 'Reached command' for any of the mission's waypoints: "
                                "is it the log of this mission's flight?")
         start = float(reached[0]) if np.isfinite(reached[0]) else float(np.nanmin(reached))
-        end = float(np.nanmax(reached))
+        end = float(np.nanmax(reached + holds))
     elif plan is not None:
         h = plan.scenario.altitude_m
         high = pos[:, 2] >= h - 1.0
@@ -176,10 +179,10 @@ def to_flight(track: Track, mission=None, plan=None, rate_hz: float = 20.0, star
     in_mission = phase == 1
     if mission is not None:
         # The item flown to: the first waypoint not yet completed.
-        done = np.where(np.isfinite(reached), reached, np.inf)
+        done = np.where(np.isfinite(reached), reached + holds, np.inf)
         k = np.searchsorted(np.sort(done), t, side="right")
         seq = wp_seq[np.clip(k, 0, len(wp_seq) - 1)]
-        tau, ideal = mission_clock(mission, pos[:, :2], t, in_mission, wp_seq, seq, 10.0)
+        tau, ideal = mission_clock(mission, pos[:, :2], t, in_mission, wp_seq, seq, 10.0, reached)
     elif plan is not None:
         tau = _plan_clock(plan, pos[:, :2], in_mission)
         ideal = np.zeros(0)

@@ -49,8 +49,12 @@ def test_a_leg_ends_at_rest_at_its_length_within_its_limits(length, speed, accel
     jerk_num = np.diff(a) / dt
     assert np.max(np.abs(jerk_num)) <= jerk * 1.02 + 1e-6
     assert np.all(np.diff(s) >= -1e-9)  # never backwards
-    # Position, speed and acceleration are one motion: the derivatives agree.
-    assert np.allclose(np.gradient(s, t)[5:-5], v[5:-5], atol=0.02 * max(1.0, speed))
+    # Position, speed and acceleration are one motion: the derivatives agree (h = 1e-5 s).
+    h = 1e-5
+    for tau in np.linspace(h, leg.duration_s - h, 200):
+        (s0, v0, a0), (s1, v1, _), (sm, vm, _) = (leg.profile.at(x) for x in (tau, tau + h, tau - h))
+        assert (s1 - sm) / (2 * h) == pytest.approx(v0, abs=1e-4 * max(1.0, speed))
+        assert (v1 - vm) / (2 * h) == pytest.approx(a0, abs=1e-3 * max(1.0, accel))
 
 
 def test_a_small_speed_change_uses_shorter_jerk_pulses():

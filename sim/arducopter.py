@@ -60,6 +60,7 @@ from mavlink_bridge.enums import mavlink
 from mavlink_bridge.geodesy import geodetic_to_local
 from mavlink_bridge.mission import Mission
 from sim.errors import MissionReplayError, SimOptionError
+from sim.vehicle import FixedStep
 from sim.scurve import Leg, Limits, Profile, change_speed, plan_leg, reachable_dv, shape
 
 GRAVITY = 9.80665
@@ -258,21 +259,13 @@ class Airframe:
 
 
 @dataclass(frozen=True)
-class ArduCopterConfig:
+class ArduCopterConfig(FixedStep):
     """The ArduCopter model: parameters, airframe, simulation (and log) rate in Hz."""
 
     params: ArduCopterParams = field(default_factory=ArduCopterParams)
     airframe: Airframe = field(default_factory=Airframe)
     rate_hz: float = 50.0
     name: str = "arducopter"
-
-    @property
-    def dt_ns(self) -> int:
-        return int(round(1e9 / self.rate_hz))
-
-    @property
-    def dt_s(self) -> float:
-        return self.dt_ns / 1e9
 
     @property
     def accel_mps2(self) -> float:

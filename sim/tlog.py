@@ -25,6 +25,7 @@ import numpy as np
 
 from mavlink_bridge.geodesy import Home, geodetic_to_local
 from sim.errors import LogFileError
+from sim.vehicle import FixedStep
 
 
 @dataclass
@@ -222,19 +223,11 @@ def _plan_clock(plan, xy: np.ndarray, in_mission: np.ndarray) -> np.ndarray:
 
 
 @dataclass(frozen=True)
-class TelemetryConfig:
+class TelemetryConfig(FixedStep):
     """The 'vehicle' of a logged flight: only its sampling (what the replay's evaluation needs)."""
 
     rate_hz: float
     name: str = "telemetry log"
-
-    @property
-    def dt_ns(self) -> int:
-        return int(round(1e9 / self.rate_hz))
-
-    @property
-    def dt_s(self) -> float:
-        return self.dt_ns / 1e9
 
     @property
     def accel_mps2(self) -> float:

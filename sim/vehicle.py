@@ -65,8 +65,22 @@ _FRAMES_AMSL = {mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_GLOBAL_INT}
 _EPS_M = 1e-6
 
 
+class FixedStep:
+    """The step of a configuration flown at `rate_hz`: integer nanoseconds (the log's clock), and seconds from them."""
+
+    rate_hz: float
+
+    @property
+    def dt_ns(self) -> int:
+        return int(round(1e9 / self.rate_hz))
+
+    @property
+    def dt_s(self) -> float:
+        return self.dt_ns / 1e9
+
+
 @dataclass(frozen=True)
-class VehicleConfig:
+class VehicleConfig(FixedStep):
     """Waypoint-controller settings; defaults are ArduCopter 4.x's (parameter names in comments)."""
 
     rate_hz: float = 50.0  # simulation (and log) rate
@@ -86,21 +100,12 @@ class VehicleConfig:
 
     name = "ideal"
 
-    @property
-    def dt_ns(self) -> int:
-        """The step in integer nanoseconds (the log's clock); dt_s is derived from it."""
-        return int(round(1e9 / self.rate_hz))
-
     def fly(self, mission: Mission) -> "Flight":
         return fly(mission, self)
 
     def describe(self) -> dict:
         """What the log's metadata records of this vehicle."""
         return {"vehicle": self.name, **self.__dict__}
-
-    @property
-    def dt_s(self) -> float:
-        return self.dt_ns / 1e9
 
     def check(self) -> "VehicleConfig":
         """Return self if every setting is a finite positive number (rtl_loiter_s may be 0), else SimOptionError."""

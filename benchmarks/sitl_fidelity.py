@@ -43,7 +43,7 @@ from planner.optimiser import optimise
 from planner.params import load_scenario, validate
 from sim.arducopter import ArduCopterConfig, ArduCopterParams
 from sim.replay import evaluate, replay
-from sim.sitl import SitlSetup, fly_on_sitl
+from sim.sitl import SitlError, SitlSetup, fly_on_sitl
 from sim.tlog import read_tlog, to_flight
 
 
@@ -120,6 +120,11 @@ def main() -> int:
     setup = SitlSetup.from_environment(speedup=args.speedup)
     if setup is None:
         print("ARDUPILOT_SITL (the arducopter binary) and ARDUPILOT_DEFAULTS (its copter.parm) must be set", file=sys.stderr)
+        return 2
+    try:
+        setup.check()
+    except SitlError as exc:
+        print(f"SitlError: {exc}", file=sys.stderr)
         return 2
     tmp = tempfile.TemporaryDirectory(prefix="sitl-fidelity-")
     work = Path(args.keep) if args.keep else Path(tmp.name)

@@ -198,6 +198,13 @@ def commands() -> list[Command]:
     return list(found.values())
 
 
+class ArgumentParser(argparse.ArgumentParser):
+    """argparse, but a bad option is one line (``prog: error: ... (see prog --help)``), exit 2."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def _chosen(argv: list[str]) -> str | None:
     """The sub-command named on the command line: the first word that is not an option."""
     return next((a for a in argv if not a.startswith("-")), None)
@@ -205,7 +212,7 @@ def _chosen(argv: list[str]) -> str | None:
 
 def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
     """The parser; only the command named in `argv` gets its arguments (all of them when argv is None)."""
-    p = argparse.ArgumentParser(prog="planner", description="Energy-efficient UAV trajectory and schedule (GPECM).")
+    p = ArgumentParser(prog="planner", description="Energy-efficient UAV trajectory and schedule (GPECM).")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
     chosen = _chosen(argv) if argv is not None else None
     for cmd in commands():

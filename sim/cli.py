@@ -21,6 +21,7 @@ import sys
 import time
 from pathlib import Path
 
+from planner.cli import ArgumentParser
 from planner.errors import PlannerError
 from sim.errors import SimOptionError
 
@@ -216,7 +217,7 @@ def cmd_stream(args) -> int:
     if out is not None and (not out.parent.is_dir() or out.suffix.lower() != ".mcap"):
         raise SimOptionError(f"--mcap: expected a .mcap file in an existing folder, got {args.mcap!r}")
     mission_path = Path(args.mission)
-    cfg, _ = _vehicle(args, mission_path)
+    cfg, vehicle_source = _vehicle(args, mission_path)
     mission_bytes, mission = _read_mission(mission_path)
     plan = plan_bytes = None
     if args.plan:
@@ -239,7 +240,7 @@ def cmd_stream(args) -> int:
                                 scenario_attachment=scenario_att, progress=progress)
         r = vehicle.flight
         progress(f"vehicle {SYSTEM_ID}/{COMPONENT_ID} on {args.gcs}: {len(mission.items)} items, "
-                 f"{r.n_steps * r.flight.dt_s:.1f} s of flight at speedup {args.speedup:g}; "
+                 f"{r.n_steps * r.flight.dt_s:.1f} s of flight at speedup {args.speedup:g}, {args.vehicle} ({vehicle_source}); "
                  + ("waiting for arm and MISSION_START" if args.wait_for_start else "flying now"))
         _interrupt_on_sigterm()
         try:
@@ -252,7 +253,7 @@ def cmd_stream(args) -> int:
     finally:
         conn.close()
     rows = [("status", rep.status), ("sim time", f"{rep.sim_time_s:.1f} s"),
-            ("steps shown", f"{rep.steps_shown} of the last flight ({rep.flights} flights)"),
+            ("steps shown", f"{rep.steps_shown} of the last flight ({rep.flights} flight{'s' if rep.flights != 1 else ''})"),
             ("uploads accepted", str(rep.uploads_accepted)), ("messages handled", str(rep.messages_handled))]
     if rep.log is not None:
         rows.append(("log", f"{rep.log['mcap']} ({rep.log['energy_j']:.0f} J, "
@@ -283,7 +284,7 @@ def _vehicle_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="sim", description="Kinematic replay of MAVLink missions into MCAP flight logs.")
+    p = ArgumentParser(prog="sim", description="Kinematic replay of MAVLink missions into MCAP flight logs.")
     sub = p.add_subparsers(dest="command", required=True)
     r = sub.add_parser("replay", help="fly a mission with the kinematic vehicle; write an MCAP log")
     r.add_argument("mission", help="mission file (.waypoints QGC WPL 110, or .plan)")

@@ -23,6 +23,8 @@ def read_log(path: str | Path) -> dict[str, Any]:
     path = Path(path)
     try:
         f = open(path, "rb")
+    except FileNotFoundError:
+        raise LogFileError(f"{path}: not found") from None
     except OSError as exc:
         raise LogFileError(f"{path}: cannot open ({exc.strerror})") from None
     with f:

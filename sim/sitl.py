@@ -68,6 +68,13 @@ class SitlSetup:
             return None
         return cls(binary=binary, defaults=defaults, **kw)
 
+    def check(self) -> "SitlSetup":
+        """Itself, or SitlError naming the variable whose file is missing."""
+        for what, path in (("ARDUPILOT_SITL", self.binary), ("ARDUPILOT_DEFAULTS", self.defaults)):
+            if not Path(path).is_file():
+                raise SitlError(f"{what}: {path!r} is not a file")
+        return self
+
 
 @dataclass
 class SitlFlight:
@@ -102,9 +109,7 @@ def fly_on_sitl(mission_path: str | Path, tlog_path: str | Path, setup: SitlSetu
     targets, PSCN/PSCE), when given. Raises SitlError with SITL's last words when the flight
     cannot be flown.
     """
-    for what, path in (("ARDUPILOT_SITL", setup.binary), ("ARDUPILOT_DEFAULTS", setup.defaults)):
-        if not Path(path).is_file():
-            raise SitlError(f"{what}: {path!r} is not a file")
+    setup.check()
     tlog_path = Path(tlog_path).resolve()
     with tempfile.TemporaryDirectory(prefix="sitl-") as work:
         files = [str(Path(setup.defaults).resolve())] + [str(Path(p).resolve()) for p in param_files]

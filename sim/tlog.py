@@ -55,8 +55,8 @@ def read_tlog(path: str | Path, home: Home | None = None, system: int | None = N
         raise LogFileError(f"{path}: not found" if not path.exists() else f"{path}: not a file")
     try:
         log = mavutil.mavlink_connection(str(path), dialect="ardupilotmega", robust_parsing=True)
-    except Exception as exc:
-        raise LogFileError(f"{path}: cannot open as a MAVLink telemetry log ({exc})") from None
+    except Exception:  # pymavlink's indexer fails inside itself on bytes that only look like frames
+        raise LogFileError(f"{path}: not a MAVLink telemetry log (pymavlink cannot index its frames)") from None
     rows, texts, reached = [], [], {}
     clock_ms = 0
     home_msg = None

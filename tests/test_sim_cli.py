@@ -65,6 +65,14 @@ def test_errors_are_one_line_and_exit_2(tmp_path):
     assert not (tmp_path / "f.mcap").exists()
 
 
+def test_a_bad_option_is_one_line_naming_it():
+    for argv in ([sys.executable, "-m", "sim.cli", "replay", "m.waypoints", "--mcap", "f.mcap", "--rate", "fast"],
+                 [sys.executable, "-m", "planner.cli", "export", "--mission", "m.waypoints", "--tolerance-m", "abc"]):
+        r = subprocess.run(argv, capture_output=True, text=True, timeout=60)
+        assert r.returncode == 2
+        assert r.stderr.count("\n") == 1 and "invalid float value" in r.stderr and "--help" in r.stderr, r.stderr
+
+
 def test_review_refuses_a_file_that_is_not_a_finished_log(tmp_path):
     bad = tmp_path / "bad.mcap"
     bad.write_bytes(b"\x89MCAP0\r\n not really")

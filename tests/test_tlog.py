@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-import os
+import random
 import struct
 
 import numpy as np
@@ -92,9 +92,20 @@ def test_sim_review_of_a_tlog_reports_planned_against_flown(tmp_path, capsys):
     assert "give --plan" in capsys.readouterr().err
 
 
-def test_what_is_not_a_vehicles_tlog_is_one_line(tmp_path):
-    (tmp_path / "junk.tlog").write_bytes(os.urandom(4000))
-    with pytest.raises(LogFileError, match="no GLOBAL_POSITION_INT"):
+@pytest.mark.parametrize("seed", range(8))  # seed 6 looks enough like frames to trip pymavlink's indexer
+def test_random_bytes_are_not_a_telemetry_log_in_one_line(tmp_path, seed):
+    (tmp_path / "junk.tlog").write_bytes(random.Random(seed).randbytes(4000))
+    with pytest.raises(LogFileError, match=r"junk\.tlog: (not a MAVLink telemetry log|no GLOBAL_POSITION_INT)") as err:
         read_tlog(tmp_path / "junk.tlog")
+    assert "\n" not in str(err.value) and "NoneType" not in str(err.value)
+
+
+def test_what_is_not_a_vehicles_tlog_is_one_line(tmp_path):
+    mav = apm.MAVLink(None, srcSystem=1, srcComponent=1)  # a vehicle that only ever says it is there
+    beats = [struct.pack(">Q", T0_US + k * 1_000_000) + apm.MAVLink_heartbeat_message(2, 3, 1, 3, 4, 3).pack(mav)
+             for k in range(20)]
+    (tmp_path / "beats.tlog").write_bytes(b"".join(beats))
+    with pytest.raises(LogFileError, match="no GLOBAL_POSITION_INT"):
+        read_tlog(tmp_path / "beats.tlog")
     with pytest.raises(LogFileError, match="not found"):
         read_tlog(tmp_path / "none.tlog")

@@ -303,7 +303,7 @@ def write_log(r: Replay, path: str | Path, time_origin_ns: int, mission: Attachm
             interrupted = True
             done = getattr(exc, "steps_done", 0)
         status = "interrupted" if interrupted else status
-        results = summarise(r, done)
+        results = dict(r.results) if done == r.n_steps and r.results else summarise(r, done)
         results["status"] = status
         w.metadata(S.METADATA_RUN, run_metadata(r, time_origin_ns, done, mission, plan, status, scenario))
         w.metadata(S.METADATA_RESULTS, _strings(results))

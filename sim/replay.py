@@ -115,34 +115,59 @@ def _segment_distance(points: np.ndarray, path: np.ndarray, near: np.ndarray, ha
     return np.min(np.linalg.norm(rel - u[..., None] * d[j], axis=-1), axis=1)
 
 
-def max_deviation_m(track: np.ndarray, path: np.ndarray, chunk: int = 256) -> float:
+def _point_segment_distance(points: np.ndarray, a: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """Distance from points[i] to the segment a[i] + [0, 1] d[i] (all (n, 2)), m."""
+    dd = np.maximum(np.einsum("ij,ij->i", d, d), 1e-18)
+    u = np.clip(np.einsum("ij,ij->i", points - a, d) / dd, 0.0, 1.0)
+    return np.hypot(*(points - a - u[:, None] * d).T)
+
+
+def _farthest_from_polyline(points: np.ndarray, line: np.ndarray, spacing_m: float = 0.5) -> float:
+    """max over points of the exact distance to the polyline `line`, m.
+
+    The polyline is sampled every spacing_m or closer (a KD-tree over the samples): a point's
+    nearest sample is at most spacing_m / 2 farther than the line, so only the points whose
+    nearest sample comes within spacing_m / 2 of the worst can hold the maximum. For those, the
+    segments of every sample within (nearest sample + spacing_m / 2) contain the closest point
+    of the line, and their exact distances decide.
+    """
+    from scipy.spatial import cKDTree
+
+    if len(points) == 0 or len(line) == 0:
+        return 0.0
+    if len(line) == 1:
+        return float(np.max(np.hypot(*(points - line[0]).T)))
+    a, d = line[:-1], np.diff(line, axis=0)
+    n = np.maximum(np.ceil(np.hypot(*d.T) / spacing_m).astype(int), 1)
+    seg = np.repeat(np.arange(len(a)), n + 1)
+    first = np.concatenate([[0], np.cumsum(n + 1)[:-1]])
+    u = (np.arange(len(seg)) - first[seg]) / n[seg]  # 0, 1/n, ..., 1 along each segment
+    samples = a[seg] + u[:, None] * d[seg]
+    tree = cKDTree(samples)
+    near, _ = tree.query(points)
+    half = 0.5 * spacing_m + 1e-9
+    cand = np.flatnonzero(near >= near.max() - half)
+    worst = 0.0
+    for i, hits in zip(cand, tree.query_ball_point(points[cand], near[cand] + half)):
+        js = np.unique(seg[hits])
+        p = np.broadcast_to(points[i], (len(js), 2))
+        worst = max(worst, float(np.min(_point_segment_distance(p, a[js], d[js]))))
+    return worst
+
+
+def max_deviation_m(track: np.ndarray, path: np.ndarray) -> float:
     """The largest distance between a flown track (n, 2) and a planned path q[0..N] (M, 2), both ways, m.
 
     Every track point to the nearest segment of the path, and every planned position to the
     nearest segment of the track (a corner the vehicle cut far inside, or a point it never came
     near, counts as well as a point it strayed to).
     """
-    def one_way(points: np.ndarray, line: np.ndarray) -> float:
-        if len(points) == 0 or len(line) == 0:
-            return 0.0
-        if len(line) == 1:
-            return float(np.max(np.linalg.norm(points - line[0], axis=1)))
-        a, d = line[:-1], np.diff(line, axis=0)
-        dd = np.maximum(np.einsum("ij,ij->i", d, d), 1e-18)
-        worst = 0.0
-        for i in range(0, len(points), chunk):
-            p = points[i:i + chunk, None, :]
-            u = np.clip(np.einsum("nmj,mj->nm", p - a[None], d) / dd[None], 0.0, 1.0)
-            dist = np.linalg.norm(p - (a[None] + u[..., None] * d[None]), axis=-1)
-            worst = max(worst, float(np.max(np.min(dist, axis=1))))
-        return worst
-
     track = np.asarray(track, dtype=float)
     path = np.asarray(path, dtype=float)
     thin = track[:: max(1, len(track) // 4000)]  # every step to 4000 points: at most ~1 m apart
     if len(track) and (len(thin) == 0 or not np.array_equal(thin[-1], track[-1])):
         thin = np.vstack([thin, track[-1:]])
-    return max(one_way(thin, path), one_way(path, thin))
+    return max(_farthest_from_polyline(thin, path), _farthest_from_polyline(path, thin))
 
 
 def _best_schedule(flight: Flight, rate_se: np.ndarray, bin_s: float) -> np.ndarray:

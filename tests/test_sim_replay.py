@@ -336,3 +336,29 @@ def test_the_foxglove_writer_finishes_an_interrupted_replay_and_removes_a_failed
     with pytest.raises(RuntimeError):
         write_log(r, tmp_path / "other.mcap", ORIGIN_NS, progress=fail, writer="foxglove")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["flight.mcap"]
+
+
+def _farthest_brute(points, line):
+    """Every point against every segment: the definition the fast search must agree with."""
+    if len(line) == 1:
+        return float(np.max(np.hypot(*(points - line[0]).T)))
+    a, d = line[:-1], np.diff(line, axis=0)
+    dd = np.maximum(np.einsum("ij,ij->i", d, d), 1e-18)
+    rel = points[:, None, :] - a[None]
+    u = np.clip(np.einsum("nmj,mj->nm", rel, d) / dd[None], 0.0, 1.0)
+    return float(np.max(np.min(np.linalg.norm(rel - u[..., None] * d[None], axis=-1), axis=1)))
+
+
+@pytest.mark.parametrize("seed", range(40))
+def test_deviation_search_is_exact(seed):
+    from sim.replay import _farthest_from_polyline, max_deviation_m
+
+    rng = np.random.default_rng(seed)
+    m, n = int(rng.integers(1, 40)), int(rng.integers(1, 300))
+    line = np.cumsum(rng.normal(0.0, [0.01, 0.1, 1.0, 10.0, 50.0][seed % 5], (m, 2)), axis=0)
+    if m > 6:
+        line[3:6] = line[2]  # repeated positions: zero-length segments
+    pts = line[rng.integers(0, m, n)] + rng.normal(0.0, 0.1 if seed % 2 else 20.0, (n, 2))
+    assert _farthest_from_polyline(pts, line) == pytest.approx(_farthest_brute(pts, line), abs=1e-9)
+    assert max_deviation_m(pts, line) == pytest.approx(max(_farthest_brute(pts, line), _farthest_brute(line, pts)),
+                                                       abs=1e-9)

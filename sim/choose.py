@@ -196,6 +196,19 @@ def _pick(tried, req: FlightRequest):
     return min(tried, key=lambda c: (_violation(c[3], req), -c[3]["ee_flown_bits_per_joule"]))
 
 
+def _limits_advice(plan) -> str:
+    """A plan solved with the vehicle's limits: which the scenario names, and which it leaves free."""
+    names = ("max_accel_mps2", "max_jerk_mps3", "max_corner_accel_mps2")
+    sc = plan.scenario if plan is not None else None
+    named = {k: getattr(sc, k, None) for k in names} if sc is not None else {}
+    set_ = [f"{k} {v:g}" for k, v in named.items() if v is not None]
+    unset = [k for k in names if named.get(k) is None]
+    if not set_:
+        return "a plan solved with the vehicle's limits (scenario max_accel_mps2, max_jerk_mps3, max_corner_accel_mps2)"
+    return ("a plan solved with tighter limits (the scenario names " + ", ".join(set_)
+            + ("; " + ", ".join(unset) + " unset" if unset else "") + ")")
+
+
 def _advice(pred: dict, req: FlightRequest, plan) -> str:
     late = pred["path_phase_s"] / pred["plan_s"] - 1.0
     parts = []
@@ -204,10 +217,8 @@ def _advice(pred: dict, req: FlightRequest, plan) -> str:
                      "a larger --max-deviation-m, or a plan with gentler curves")
     if abs(late) > req.max_time_error:
         parts.append(f"the path phase is {100 * late:+.1f} % off the plan (bound {100 * req.max_time_error:g} %): "
-                     "a larger --tolerance-m, or a plan solved with the vehicle's limits "
-                     "(scenario max_accel_mps2 and max_jerk_mps3, as in --scenario stock-multicopter)")
+                     f"a larger --tolerance-m, or {_limits_advice(plan)}")
     if _ee_loss(pred) > req.max_ee_loss:
         parts.append(f"the flown EE is {100 * _ee_loss(pred):.1f} % below the plan's (bound {100 * req.max_ee_loss:g} %): "
-                     "a plan solved with the vehicle's limits (max_jerk_mps3, max_corner_accel_mps2), whose "
-                     "accelerations the autopilot can follow")
+                     f"{_limits_advice(plan)}, whose accelerations the autopilot can follow")
     return "; ".join(parts)

@@ -74,3 +74,18 @@ def test_straddled_corners_halve_the_chords_error(small_stock_plan):
     b = max_deviation_m(straddled.waypoints_local(), q)
     assert rep.encoding == "straddled chords" and len(straddled.items) <= len(chords.items) + 2
     assert a == pytest.approx(3.0, rel=0.1) and b < 0.75 * a
+
+
+def test_advice_names_the_limits_the_scenario_already_sets_and_those_it_leaves_free():
+    import dataclasses
+    from types import SimpleNamespace
+
+    from planner.params import load_scenario
+    from sim.choose import _limits_advice
+
+    stock = load_scenario("stock-multicopter")
+    free = dataclasses.replace(stock, max_accel_mps2=None, max_jerk_mps3=None, max_corner_accel_mps2=None)
+    assert "max_corner_accel_mps2" in _limits_advice(SimpleNamespace(scenario=free))
+    hard = dataclasses.replace(stock, max_accel_mps2=3.0, max_jerk_mps3=4.0, max_corner_accel_mps2=None)
+    text = _limits_advice(SimpleNamespace(scenario=hard))
+    assert "names max_accel_mps2 3, max_jerk_mps3 4" in text and "max_corner_accel_mps2 unset" in text

@@ -10,7 +10,7 @@ Importing the package is cheap: each name is imported from its module on first u
 so `planner --help` does not pay for pymavlink.
 """
 
-from importlib import import_module
+from planner.lazy import lazy_exports
 
 #: Public name -> the module that defines it.
 _EXPORTS = {
@@ -53,14 +53,7 @@ _EXPORTS = {
 }
 
 
-def __getattr__(name: str):
-    try:
-        module = _EXPORTS[name]
-    except KeyError:
-        raise AttributeError(f"module 'mavlink_bridge' has no attribute {name!r}") from None
-    value = getattr(import_module(module), name)
-    globals()[name] = value
-    return value
+__getattr__ = lazy_exports("mavlink_bridge", globals(), _EXPORTS)
 
 
 def __dir__():

@@ -283,16 +283,21 @@ def _hover_spans(q: np.ndarray, dt: float, tolerance_m: float) -> list[_Node]:
     return spans
 
 
+def project_on_segments(points: np.ndarray, a: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The foot of each point on the segment a + [0, 1] d (arrays (..., 2), broadcast): its
+    fraction u along the segment and the point's distance from it, m. A zero-length segment is
+    its start (u = 0)."""
+    rel = points - a
+    u = np.clip(np.sum(rel * d, axis=-1) / np.maximum(np.sum(d * d, axis=-1), 1e-18), 0.0, 1.0)
+    off = rel - u[..., None] * d
+    return u, np.hypot(off[..., 0], off[..., 1])
+
+
 def _leg_fits(q: np.ndarray, dt: float, i: int, m: int, start: np.ndarray, end: np.ndarray,
               tolerance_m: float, timing_s: float) -> bool:
     """Whether q[i..m] all lie within tolerance of the leg start->end and its speed keeps their times."""
-    pts = q[i:m + 1]
-    d = end - start
-    length2 = float(d @ d)
-    if length2 < 1e-18:
-        return bool(np.all(np.linalg.norm(pts - start, axis=1) <= tolerance_m))
-    u = np.clip((pts - start) @ d / length2, 0.0, 1.0)
-    if np.any(np.linalg.norm(pts - (start + u[:, None] * d), axis=1) > tolerance_m):
+    u, dist = project_on_segments(q[i:m + 1], start, end - start)
+    if np.any(dist > tolerance_m):
         return False
     # At one speed the leg passes the foot of q[k] at fraction u of its duration.
     planned = np.arange(m - i + 1) * dt

@@ -13,7 +13,7 @@ try:
 except PackageNotFoundError:  # pragma: no cover - running from a source tree without installing
     __version__ = "0.0.0"
 
-from importlib import import_module  # noqa: E402
+from planner.lazy import lazy_exports  # noqa: E402
 
 #: Public name -> the module that defines it, imported on first use (PEP 562): `sim --help` and
 #: `from sim.errors import ...` do not pay for numpy, pymavlink and the models.
@@ -25,14 +25,7 @@ _EXPORTS = {
 }
 
 
-def __getattr__(name: str):
-    try:
-        module = _EXPORTS[name]
-    except KeyError:
-        raise AttributeError(f"module 'sim' has no attribute {name!r}") from None
-    value = getattr(import_module(module), name)
-    globals()[name] = value
-    return value
+__getattr__ = lazy_exports("sim", globals(), _EXPORTS)
 
 __all__ = [
     "Flight",

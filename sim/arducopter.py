@@ -58,10 +58,10 @@ import numpy as np
 
 from mavlink_bridge.enums import mavlink
 from mavlink_bridge.geodesy import geodetic_to_local
-from mavlink_bridge.mission import Mission
+from mavlink_bridge.mission import Mission, project_on_segments
 from sim.errors import MissionReplayError, SimOptionError
 from sim.vehicle import FixedStep
-from sim.scurve import Leg, Limits, Profile, change_speed, plan_leg, reachable_dv, shape
+from sim.scurve import Leg, Limits, Profile, change_speed, plan_leg, shape
 
 GRAVITY = 9.80665
 
@@ -386,10 +386,6 @@ class _Run:
     @property
     def finished(self) -> bool:
         return self.tau >= self.end - 1e-12
-
-    @property
-    def destination(self):
-        return _add(self.origin, self.unit, self.leg.length)
 
     def motion(self, tau: float | None = None, from_end: bool = False):
         """(position, velocity, acceleration) of this leg's motion at tau, relative to its origin
@@ -881,7 +877,6 @@ class _Autopilot:
             self.tp = (x, y, z)
             self._step(nav.seq, slow, 3)
         self._hold_target((x, y, 0.0))
-        self.touchdown_s = self.t
         self._wait(self.af.disarm_s, nav.seq, 3)
 
 
@@ -968,7 +963,6 @@ def mission_clock(mission: Mission, xy: np.ndarray, t: np.ndarray, in_mission: n
     if len(idx) == 0 or len(P) < 2:
         return tau, ideal
     seg = np.diff(P, axis=0)
-    seg_len = np.linalg.norm(seg, axis=1)
     # The leg of each step: the one ending at the waypoint flown to; its neighbours are tried too.
     target = np.searchsorted(S, step_seq[idx], side="left")
     best = np.full(len(idx), np.inf)
@@ -976,10 +970,7 @@ def mission_clock(mission: Mission, xy: np.ndarray, t: np.ndarray, in_mission: n
     frac = np.zeros(len(idx))
     for shift in (0, 1, -1):  # the leg flown first: a neighbour wins only when strictly nearer (a reversal ties)
         m = np.clip(target - 1 + shift, 0, len(seg) - 1)
-        d = seg[m]
-        l2 = np.maximum(seg_len[m] ** 2, 1e-18)
-        u = np.clip(np.einsum("ij,ij->i", xy[idx] - P[m], d) / l2, 0.0, 1.0)
-        dist = np.linalg.norm(xy[idx] - (P[m] + u[:, None] * d), axis=1)
+        u, dist = project_on_segments(xy[idx], P[m], seg[m])
         better = dist < best - 1e-9
         best, leg, frac = np.where(better, dist, best), np.where(better, m, leg), np.where(better, u, frac)
     clock = t_dep[leg] + frac * (t_arr[leg + 1] - t_dep[leg])

@@ -39,14 +39,14 @@ from typing import Any
 
 import numpy as np
 
-from mavlink_bridge.mission import Mission
+from mavlink_bridge.mission import Mission, project_on_segments
 from planner.channel import snr as channel_snr
 from planner.params import Scenario, load_scenario
 from planner.plan import Plan
 from planner.power import PowerBreakdown, propulsion_power
 from planner.scheduling import round_schedule, schedule_lp
 from sim.errors import SimOptionError
-from sim.vehicle import PHASES, Flight, VehicleConfig, fly
+from sim.vehicle import PHASES, Flight
 
 #: WPNAV_ACCEL's default, used when neither the plan nor the scenario sets an acceleration limit.
 DEFAULT_ACCEL_MPS2 = 2.5
@@ -109,17 +109,7 @@ def _segment_distance(points: np.ndarray, path: np.ndarray, near: np.ndarray, ha
         return np.zeros(0)
     a, d = path[:-1], np.diff(path, axis=0)
     j = np.clip(np.asarray(near)[:, None] + np.arange(-half, half + 1)[None, :], 0, len(a) - 1)
-    dd = np.maximum(np.einsum("nmj,nmj->nm", d[j], d[j]), 1e-18)
-    rel = points[:, None, :] - a[j]
-    u = np.clip(np.einsum("nmj,nmj->nm", rel, d[j]) / dd, 0.0, 1.0)
-    return np.min(np.linalg.norm(rel - u[..., None] * d[j], axis=-1), axis=1)
-
-
-def _point_segment_distance(points: np.ndarray, a: np.ndarray, d: np.ndarray) -> np.ndarray:
-    """Distance from points[i] to the segment a[i] + [0, 1] d[i] (all (n, 2)), m."""
-    dd = np.maximum(np.einsum("ij,ij->i", d, d), 1e-18)
-    u = np.clip(np.einsum("ij,ij->i", points - a, d) / dd, 0.0, 1.0)
-    return np.hypot(*(points - a - u[:, None] * d).T)
+    return np.min(project_on_segments(points[:, None, :], a[j], d[j])[1], axis=1)
 
 
 def _farthest_from_polyline(points: np.ndarray, line: np.ndarray, spacing_m: float = 0.5) -> float:
@@ -150,8 +140,7 @@ def _farthest_from_polyline(points: np.ndarray, line: np.ndarray, spacing_m: flo
     worst = 0.0
     for i, hits in zip(cand, tree.query_ball_point(points[cand], near[cand] + half)):
         js = np.unique(seg[hits])
-        p = np.broadcast_to(points[i], (len(js), 2))
-        worst = max(worst, float(np.min(_point_segment_distance(p, a[js], d[js]))))
+        worst = max(worst, float(np.min(project_on_segments(points[i], a[js], d[js])[1])))
     return worst
 
 

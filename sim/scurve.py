@@ -186,19 +186,6 @@ class Profile:
             return s, v, a
         return _eval(self._kind[i], tau, self._j[i], d, self._s0[i], self._v0[i], self._a0[i])
 
-    def time_at_distance(self, s_target: float) -> float:
-        """The first time the profile reaches s_target (bisection on the monotone position)."""
-        lo, hi = 0.0, self.end_s
-        if self.at(hi)[0] < s_target:
-            return hi
-        for _ in range(60):
-            mid = 0.5 * (lo + hi)
-            if self.at(mid)[0] < s_target:
-                lo = mid
-            else:
-                hi = mid
-        return hi
-
     def copy_until(self, t: float) -> "Profile":
         """A new profile equal to this one up to time t and ending there (at that instant's state)."""
         p = Profile(self._v0[0])

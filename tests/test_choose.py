@@ -6,7 +6,6 @@ import argparse
 import dataclasses
 import io
 
-import numpy as np
 import pytest
 
 from mavlink_bridge import add_export_arguments, export_mission, load_mission, run_export
